@@ -1,0 +1,1 @@
+"""FASTRAK driver (placeholder until the codec lands)."""

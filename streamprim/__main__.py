@@ -1,0 +1,7 @@
+"""``python -m streamprim`` runs the ``streamprim`` command."""
+
+import sys
+
+from streamprim.cli import main
+
+sys.exit(main())

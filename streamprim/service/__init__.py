@@ -1,0 +1,1 @@
+"""streamprim.service."""
