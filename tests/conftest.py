@@ -6,8 +6,9 @@ import os
 import shutil
 import socket
 import subprocess
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,6 +16,21 @@ import pytest
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 REAL_CAPTURE = SHARED / "data" / "fastrak" / "capture-2013-09-28.raw"
+
+
+def wait_until(
+    condition: Callable[[], bool], timeout: float = 10.0, what: str = "condition"
+) -> None:
+    """Poll ``condition`` until it holds; fail the test after ``timeout`` seconds.
+
+    For waiting on another process (a broker, a daemon) where no event can be awaited.
+    """
+    deadline = time.monotonic() + timeout
+    tick = threading.Event()
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout} s waiting for {what}")
+        tick.wait(0.01)
 
 
 def free_port() -> int:
