@@ -1,0 +1,1 @@
+"""Arm kinematics: the model and forward kinematics, inverse kinematics, calibration."""
