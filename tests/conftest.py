@@ -46,6 +46,8 @@ class Mosquitto:
     workdir: Path
     port: int = field(default_factory=free_port)
     proc: subprocess.Popen[bytes] | None = None
+    allow_anonymous: bool = True
+    extra_conf: str = ""  # appended to the generated mosquitto.conf (e.g. a password_file)
 
     @property
     def url(self) -> str:
@@ -56,12 +58,12 @@ class Mosquitto:
         conf = self.workdir / "mosquitto.conf"
         conf.write_text(
             f"listener {self.port} 127.0.0.1\n"
-            "allow_anonymous true\n"
+            f"allow_anonymous {'true' if self.allow_anonymous else 'false'}\n"
             "persistence true\n"
             f"persistence_location {self.workdir}/\n"
             "autosave_interval 1\n"
             "max_queued_messages 100000\n"
-            f"log_dest file {self.workdir}/mosquitto.log\n"
+            f"log_dest file {self.workdir}/mosquitto.log\n" + self.extra_conf
         )
         self.proc = subprocess.Popen(
             [binary, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
