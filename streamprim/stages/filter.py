@@ -1,0 +1,114 @@
+"""Causal Butterworth low-pass stage for joint-angle streams.
+
+``sosfilt`` with the filter state carried from one chunk to the next, so the output does not
+depend on how the stream is chunked (whole, in chunks, one sample at a time: bit for bit the
+same). The state is initialised in steady state at the first sample ever seen (as if the arm
+had rested in that pose forever), so there is no start-up transient. Its batch twin is
+:func:`streamprim.primitives.filtering.causal`.
+
+The filter delays the signal by its group delay: 7.7 samples (257 ms at 30 Hz) for slow
+movement, rising towards the cutoff (see docs/segmentation.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from scipy import signal
+
+from streamprim.errors import SegmentationError
+from streamprim.primitives.filtering import (
+    DEFAULT_CUTOFF,
+    DEFAULT_ORDER,
+    butterworth_sos,
+    steady_state_zi,
+)
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class CausalButterworth:
+    """Streaming low-pass filter with carried state.
+
+    Args:
+        order: Butterworth order (10 as the paper).
+        cutoff: cutoff as a fraction of the Nyquist frequency (0.25: 3.75 Hz at 30 Hz).
+        channels: number of columns of every chunk (4 joint angles).
+
+    ``process(x)`` takes ``(n, channels)`` degrees and returns ``(n, channels)`` filtered
+    degrees; ``n`` may be 0.
+    """
+
+    def __init__(
+        self, order: int = DEFAULT_ORDER, cutoff: float = DEFAULT_CUTOFF, channels: int = 4
+    ) -> None:
+        if isinstance(channels, bool) or not isinstance(channels, int) or channels < 1:
+            raise SegmentationError(f"channels must be an integer >= 1, got {channels!r}")
+        self.order = order
+        self.cutoff = cutoff
+        self.channels = channels
+        self._sos = butterworth_sos(order, cutoff)
+        self._zi: FloatArray | None = None
+        self.samples_seen = 0
+
+    @property
+    def sos(self) -> FloatArray:
+        """The second-order sections, ``(ceil(order / 2), 6)`` (a copy)."""
+        return self._sos.copy()
+
+    @property
+    def state(self) -> FloatArray | None:
+        """The carried filter state ``(sections, 2, channels)``, or None before the first sample."""
+        return None if self._zi is None else self._zi.copy()
+
+    def process(self, x: npt.ArrayLike) -> FloatArray:
+        """Filter the next chunk of the stream.
+
+        Args:
+            x: ``(n, channels)`` degrees (a ``(channels,)`` single sample is accepted too and
+                returned as ``(1, channels)``).
+
+        Returns:
+            ``(n, channels)`` filtered degrees.
+
+        Raises:
+            SegmentationError: wrong shape or a non-finite value (the state is left unchanged).
+        """
+        arr = np.asarray(x, dtype=np.float64)
+        if arr.ndim == 1 and arr.shape[0] == self.channels:
+            arr = arr[np.newaxis, :]
+        if arr.ndim != 2 or arr.shape[1] != self.channels:
+            raise SegmentationError(
+                f"CausalButterworth.process: expected shape (n, {self.channels}), got {arr.shape}"
+            )
+        n = arr.shape[0]
+        if n == 0:
+            return np.empty((0, self.channels), dtype=np.float64)
+        if not np.all(np.isfinite(arr)):
+            bad = np.argwhere(~np.isfinite(arr))[0]
+            raise SegmentationError(
+                f"CausalButterworth.process: sample {self.samples_seen + int(bad[0])}, column "
+                f"{int(bad[1])} is {arr[bad[0], bad[1]]!r}; angles must be finite"
+            )
+        zi = steady_state_zi(self._sos, arr[0]) if self._zi is None else self._zi
+        out, zf = signal.sosfilt(self._sos, arr, axis=0, zi=zi)
+        self._zi = np.asarray(zf, dtype=np.float64)
+        self.samples_seen += n
+        return np.asarray(out, dtype=np.float64)
+
+    def reset(self) -> None:
+        """Forget the stream: the next sample starts it again in steady state."""
+        self._zi = None
+        self.samples_seen = 0
+
+    def clone(self) -> CausalButterworth:
+        """A fresh filter with the same parameters (state not copied)."""
+        return CausalButterworth(self.order, self.cutoff, self.channels)
+
+    def __repr__(self) -> str:
+        return (
+            f"CausalButterworth(order={self.order}, cutoff={self.cutoff}, channels={self.channels})"
+        )
+
+
+__all__ = ["CausalButterworth"]
