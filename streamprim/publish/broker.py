@@ -1,0 +1,210 @@
+"""Where the broker is and how to talk to it: ``mqtt://`` / ``mqtts://`` URLs, credentials.
+
+:class:`BrokerSettings` is a frozen object resolved once at the edge (flags, environment,
+config file); nothing below reads the environment. Its ``repr`` and :meth:`redacted` never
+show the password, so it can be logged.
+"""
+
+from __future__ import annotations
+
+import socket
+import ssl
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+from urllib.parse import unquote, urlsplit
+
+from streamprim.errors import BrokerError, ConfigError
+
+if TYPE_CHECKING:
+    import aiomqtt
+
+DEFAULT_URL = "mqtt://localhost:1883"
+Protocol = Literal["5", "3.1.1"]
+
+# Nagle's algorithm holds a small PUBLISH back until the previous segment's ACK arrives;
+# with the peer's delayed ACK that costs up to ~40 ms on loopback. Set on every socket.
+NODELAY_OPTION: tuple[int, int, int] = (socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+
+@dataclass(frozen=True)
+class BrokerSettings:
+    """How to reach one MQTT broker.
+
+    ``host``/``port``: where; ``tls``: ``mqtts://`` (TLS, default port 8883);
+    ``username``/``password``: credentials (``password`` is excluded from ``repr``);
+    ``protocol``: ``"5"`` (default) or ``"3.1.1"``; ``keepalive_s``: MQTT keepalive (s);
+    ``ca_file``: CA bundle for TLS (system store when None); ``tls_insecure``: skip the
+    host-name check (tests with self-signed certificates only);
+    ``connect_timeout_s``: how long one connection attempt may take (s).
+    """
+
+    host: str = "localhost"
+    port: int = 1883
+    tls: bool = False
+    username: str | None = None
+    password: str | None = field(default=None, repr=False)
+    protocol: Protocol = "5"
+    keepalive_s: int = 30
+    ca_file: Path | None = None
+    tls_insecure: bool = False
+    connect_timeout_s: float = 5.0
+
+    @classmethod
+    def from_url(
+        cls,
+        url: str,
+        *,
+        username: str | None = None,
+        password: str | None = None,
+        **kw: Any,
+    ) -> BrokerSettings:
+        """Parse ``mqtt://[user[:password]@]host[:port]`` or ``mqtts://...``.
+
+        Explicit ``username``/``password`` win over those in the URL.
+        """
+        parts = urlsplit(url)
+        if parts.scheme not in ("mqtt", "mqtts"):
+            raise ConfigError(
+                f"broker URL {_redact_url(url)!r}: expected scheme mqtt:// or mqtts://, "
+                f"got {parts.scheme + '://' if parts.scheme else 'none'}"
+            )
+        if not parts.hostname:
+            raise ConfigError(f"broker URL {_redact_url(url)!r}: no host name")
+        if parts.path not in ("", "/") or parts.query or parts.fragment:
+            raise ConfigError(
+                f"broker URL {_redact_url(url)!r}: expected no path or query after host:port"
+            )
+        try:
+            port = parts.port
+        except ValueError as exc:
+            raise ConfigError(f"broker URL {_redact_url(url)!r}: bad port ({exc})") from exc
+        tls = parts.scheme == "mqtts"
+        return cls(
+            host=parts.hostname,
+            port=port if port is not None else (8883 if tls else 1883),
+            tls=tls,
+            username=username
+            if username is not None
+            else (unquote(parts.username) if parts.username else None),
+            password=password
+            if password is not None
+            else (unquote(parts.password) if parts.password else None),
+            **kw,
+        )
+
+    @property
+    def url(self) -> str:
+        """The URL without credentials (safe to log)."""
+        scheme = "mqtts" if self.tls else "mqtt"
+        user = f"{self.username}@" if self.username else ""
+        return f"{scheme}://{user}{self.host}:{self.port}"
+
+    def redacted(self) -> str:
+        return self.url
+
+    def client(
+        self,
+        *,
+        identifier: str | None = None,
+        will: aiomqtt.Will | None = None,
+        clean_start: bool = True,
+        session_expiry_s: int | None = None,
+        max_inflight: int | None = None,
+    ) -> aiomqtt.Client:
+        """A fresh, unconnected aiomqtt client (use it as ``async with``).
+
+        TCP_NODELAY is set on its socket. ``clean_start=False`` with
+        ``session_expiry_s`` asks the broker to keep the session (subscriptions and
+        queued QoS 1 messages) while the client is away.
+        """
+        import aiomqtt
+        import paho.mqtt.client as paho
+        from paho.mqtt.packettypes import PacketTypes
+        from paho.mqtt.properties import Properties
+
+        v5 = self.protocol == "5"
+        props = None
+        if v5 and session_expiry_s:
+            props = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
+            props.SessionExpiryInterval = int(session_expiry_s)
+        tls_context = None
+        if self.tls:
+            tls_context = ssl.create_default_context(
+                cafile=str(self.ca_file) if self.ca_file else None
+            )
+            if self.tls_insecure:
+                tls_context.check_hostname = False
+                tls_context.verify_mode = ssl.CERT_NONE
+        kwargs: dict[str, Any] = {}
+        if v5:
+            kwargs["clean_start"] = clean_start
+        else:
+            kwargs["clean_session"] = clean_start
+        client = aiomqtt.Client(
+            self.host,
+            self.port,
+            username=self.username,
+            password=self.password,
+            identifier=identifier,
+            protocol=aiomqtt.ProtocolVersion.V5 if v5 else aiomqtt.ProtocolVersion.V311,
+            will=will,
+            keepalive=self.keepalive_s,
+            timeout=self.connect_timeout_s,
+            properties=props,
+            tls_context=tls_context,
+            max_inflight_messages=max_inflight,
+            socket_options=[NODELAY_OPTION],
+            **kwargs,
+        )
+        # aiomqtt applies socket_options after connect() returns; set NODELAY as soon as
+        # paho opens the socket too, so the CONNECT itself is not delayed.
+        inner: paho.Client = client._client
+        opened = inner.on_socket_open
+
+        def on_socket_open(c: paho.Client, userdata: Any, sock: Any) -> None:
+            raw = getattr(sock, "setsockopt", None)
+            if raw is not None:
+                sock.setsockopt(*NODELAY_OPTION)
+            if opened is not None:
+                opened(c, userdata, sock)
+
+        inner.on_socket_open = on_socket_open
+        return client
+
+
+def socket_has_nodelay(client: aiomqtt.Client) -> bool:
+    """Whether the connected client's TCP socket has TCP_NODELAY set."""
+    sock = client._client.socket()
+    if not isinstance(sock, socket.socket):
+        return False
+    return bool(sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY))
+
+
+def _redact_url(url: str) -> str:
+    parts = urlsplit(url)
+    if parts.password:
+        netloc = parts.netloc.replace(f":{parts.password}@", ":***@")
+        return parts._replace(netloc=netloc).geturl()
+    return url
+
+
+def is_auth_refusal(exc: BaseException) -> bool:
+    """Whether a connection error is the broker refusing our credentials (not retryable)."""
+    import aiomqtt.exceptions as aexc
+
+    if not isinstance(exc, aexc.MqttConnectError):
+        return False
+    rc = exc.rc
+    value = getattr(rc, "value", rc)
+    # MQTT 3.1.1: 4 bad user name or password, 5 not authorised.
+    # MQTT 5: 0x86 bad user name or password, 0x87 not authorised, 0x8C bad auth method.
+    return value in (4, 5, 0x86, 0x87, 0x8C)
+
+
+def describe_connect_error(settings: BrokerSettings, exc: BaseException) -> BrokerError:
+    """A :class:`BrokerError` naming the broker (without secrets) and the reason."""
+    if is_auth_refusal(exc):
+        who = f"user {settings.username!r}" if settings.username else "anonymous client"
+        return BrokerError(f"broker {settings.url} refused the credentials of {who}: {exc}")
+    return BrokerError(f"cannot connect to broker {settings.url}: {exc}")

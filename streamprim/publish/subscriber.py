@@ -1,0 +1,240 @@
+"""Subscribe to streamprim topics: validated events, automatic reconnection, durable sessions.
+
+:class:`Subscriber` yields :class:`SegmentEvent`, :class:`StatusEvent`, :class:`ModelEvent`
+and :class:`ConnectionEvent` objects from :meth:`Subscriber.events`, an async iterator that
+reconnects by itself (exponential backoff) and never ends on a broker restart. Every segment
+is validated with :meth:`SegmentMessage.from_dict`; a malformed message is logged, counted in
+:attr:`Subscriber.malformed` and skipped, never raised.
+
+With a ``client_id`` the session is durable: the broker keeps the subscription and queues
+QoS 1 segments while the subscriber is away (MQTT 5: clean start off and a session expiry of
+``session_expiry_s``; MQTT 3.1.1: clean session off), so they reach it when it comes back.
+
+Segments may arrive twice (at least once delivery, e.g. after the publisher's reconnect);
+with ``dedup`` (default) a copy with the same tracker, ``seq``, ``t_start`` and ``t_end`` as
+one already seen is dropped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import time
+from collections import OrderedDict
+from collections.abc import AsyncIterator, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+from streamprim.errors import BrokerError, MessageError
+from streamprim.messages import SegmentMessage
+from streamprim.publish.broker import BrokerSettings, describe_connect_error, is_auth_refusal
+from streamprim.publish.topics import Kind, Topic, TopicFilter
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SegmentEvent:
+    topic: Topic
+    message: SegmentMessage
+    received_at: float  # Unix time
+    received_mono: float  # time.perf_counter() at receipt, for latency measurements
+
+
+@dataclass(frozen=True)
+class StatusEvent:
+    topic: Topic
+    status: dict[str, Any]
+    retained: bool
+
+    @property
+    def state(self) -> str:
+        return str(self.status.get("state"))
+
+
+@dataclass(frozen=True)
+class ModelEvent:
+    topic: Topic
+    card: dict[str, Any]
+    retained: bool
+
+
+@dataclass(frozen=True)
+class AnglesEvent:
+    topic: Topic
+    payload: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class ConnectionEvent:
+    connected: bool
+    url: str
+    reason: str = ""
+
+
+Event = SegmentEvent | StatusEvent | ModelEvent | AnglesEvent | ConnectionEvent
+
+
+class Subscriber:
+    """Subscribe to ``streamprim/<tracker>/<kind>`` for each kind in ``kinds``.
+
+    ``tracker``: one id or ``"+"`` for all. ``client_id``: None for a throw-away session;
+    an id for a durable one. ``backoff_s``/``backoff_max_s``: reconnect delays (s).
+    """
+
+    def __init__(
+        self,
+        broker: BrokerSettings,
+        *,
+        tracker: str = "+",
+        kinds: Iterable[Kind] = ("segment", "status"),
+        client_id: str | None = None,
+        session_expiry_s: int = 7 * 24 * 3600,
+        dedup: bool = True,
+        backoff_s: float = 0.05,
+        backoff_max_s: float = 5.0,
+    ) -> None:
+        self.broker = broker
+        self.filters = [TopicFilter(tracker, k) for k in kinds]
+        self.client_id = client_id
+        self.session_expiry_s = session_expiry_s
+        self.dedup = dedup
+        self.backoff_s = backoff_s
+        self.backoff_max_s = backoff_max_s
+        self.malformed = 0
+        self.duplicates = 0
+        self.received = 0
+        self._seen: dict[str, OrderedDict[int, tuple[float, float]]] = {}
+        self._subscribed = asyncio.Event()
+
+    @property
+    def subscribed(self) -> asyncio.Event:
+        """Set while connected and subscribed (cleared on a disconnect)."""
+        return self._subscribed
+
+    def _is_duplicate(self, msg: SegmentMessage) -> bool:
+        seen = self._seen.setdefault(msg.tracker, OrderedDict())
+        key = (msg.t_start, msg.t_end)
+        if seen.get(msg.seq) == key:
+            return True
+        seen[msg.seq] = key
+        seen.move_to_end(msg.seq)
+        while len(seen) > 4096:
+            seen.popitem(last=False)
+        return False
+
+    def decode(self, topic_str: str, payload: bytes, retained: bool) -> Event | None:
+        """Validate one received message; None (logged, counted) if malformed or a copy."""
+        try:
+            topic = Topic.parse(topic_str)
+            if topic.kind == "segment":
+                msg = SegmentMessage.from_json(payload)
+                if msg.tracker != topic.tracker:
+                    raise MessageError(
+                        f"field 'tracker' is {msg.tracker!r} but the topic says {topic.tracker!r}"
+                    )
+                if self.dedup and self._is_duplicate(msg):
+                    self.duplicates += 1
+                    return None
+                return SegmentEvent(topic, msg, time.time(), time.perf_counter())
+            try:
+                obj = json.loads(payload)
+            except (ValueError, UnicodeDecodeError) as exc:
+                raise MessageError(f"payload is not valid JSON: {exc}") from exc
+            if not isinstance(obj, dict):
+                raise MessageError(f"payload must be a JSON object, got {type(obj).__name__}")
+            if topic.kind == "status":
+                if obj.get("state") not in ("online", "offline"):
+                    raise MessageError(
+                        f"field 'state': expected 'online' or 'offline', got {obj.get('state')!r}"
+                    )
+                return StatusEvent(topic, obj, retained)
+            if topic.kind == "model":
+                return ModelEvent(topic, obj, retained)
+            return AnglesEvent(topic, obj)
+        except MessageError as exc:
+            self.malformed += 1
+            log.warning("skipping malformed message on %s: %s", topic_str, exc)
+            return None
+
+    async def events(self) -> AsyncIterator[Event]:
+        """Received events, forever (until the consumer stops iterating).
+
+        Raises :class:`BrokerError` only when the broker refuses the credentials on the
+        first connection (retrying cannot help); every other failure is retried.
+        """
+        import aiomqtt
+
+        backoff = self.backoff_s
+        ever = False
+        down_logged = False
+        while True:
+            client = self.broker.client(
+                identifier=self.client_id,
+                clean_start=self.client_id is None,
+                session_expiry_s=self.session_expiry_s if self.client_id else None,
+            )
+            try:
+                async with client:
+                    for f in self.filters:
+                        await client.subscribe(str(f), qos=1)
+                    self._subscribed.set()
+                    backoff = self.backoff_s
+                    if down_logged or not ever:
+                        log.info(
+                            "subscribed to %s on %s",
+                            ", ".join(map(str, self.filters)),
+                            self.broker.url,
+                        )
+                    ever, down_logged = True, False
+                    yield ConnectionEvent(True, self.broker.url)
+                    async for m in client.messages:
+                        self.received += 1
+                        payload = (
+                            m.payload
+                            if isinstance(m.payload, bytes)
+                            else (str(m.payload).encode() if m.payload is not None else b"")
+                        )
+                        ev = self.decode(m.topic.value, payload, bool(m.retain))
+                        if ev is not None:
+                            yield ev
+            except aiomqtt.MqttError as exc:
+                self._subscribed.clear()
+                if is_auth_refusal(exc) and not ever:
+                    raise describe_connect_error(self.broker, exc) from None
+                if not down_logged:
+                    log.warning(
+                        "broker %s %s: %s; reconnecting",
+                        self.broker.url,
+                        "lost" if ever else "unreachable",
+                        exc,
+                    )
+                    down_logged = True
+                    if ever:
+                        yield ConnectionEvent(False, self.broker.url, str(exc))
+            await asyncio.sleep(backoff)
+            backoff = min(backoff * 2, self.backoff_max_s)
+
+
+async def collect_segments(
+    broker: BrokerSettings, tracker: str, count: int, *, within_s: float = 10.0
+) -> list[SegmentMessage]:
+    """Receive ``count`` segments from ``tracker`` (a convenience for scripts and benchmarks)."""
+    sub = Subscriber(broker, tracker=tracker, kinds=("segment",))
+    out: list[SegmentMessage] = []
+
+    async def run() -> None:
+        async for ev in sub.events():
+            if isinstance(ev, SegmentEvent):
+                out.append(ev.message)
+                if len(out) >= count:
+                    return
+
+    try:
+        await asyncio.wait_for(run(), within_s)
+    except TimeoutError as exc:
+        raise BrokerError(
+            f"received {len(out)} of {count} segments from {broker.url} within {within_s} s"
+        ) from exc
+    return out
