@@ -1,0 +1,152 @@
+"""Butterworth filtering: design, causal vs zero-phase, the stage's chunk invariance."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import signal
+
+from streamprim.errors import SegmentationError, StreamprimError
+from streamprim.primitives.filtering import (
+    butterworth_sos,
+    causal,
+    group_delay_s,
+    group_delay_samples,
+    zero_phase,
+)
+from streamprim.stages.filter import CausalButterworth
+
+FS = 30.0
+
+
+def _walk(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.cumsum(rng.normal(0.0, 2.0, size=(n, 4)), axis=0) + rng.normal(0, 30, size=4)
+
+
+def test_design_is_order_10_sos_with_cutoff_a_fraction_of_nyquist() -> None:
+    sos = butterworth_sos()
+    assert sos.shape == (5, 6)
+    # 0.25 of Nyquist at 30 Hz is 3.75 Hz: -3 dB there, unity at DC, strong stop band.
+    f = np.array([0.0, 1.0, 3.75, 7.5, 12.0])
+    _, h = signal.sosfreqz(sos, worN=f, fs=FS)
+    mag = np.abs(h)
+    assert mag[0] == pytest.approx(1.0, abs=1e-9)
+    assert mag[1] == pytest.approx(1.0, abs=1e-6)
+    assert mag[2] == pytest.approx(1 / np.sqrt(2), abs=1e-6)
+    assert mag[3] < 1e-3  # an octave above: about -60 dB for order 10
+    assert mag[4] < 1e-5
+
+
+@pytest.mark.parametrize(("order", "cutoff"), [(0, 0.25), (10, 0.0), (10, 1.0), (10, -0.1)])
+def test_design_rejects_bad_parameters(order: int, cutoff: float) -> None:
+    with pytest.raises(SegmentationError, match=r"order|cutoff"):
+        butterworth_sos(order, cutoff)
+
+
+def test_causal_starts_in_steady_state_without_transient() -> None:
+    x = np.tile([10.0, -20.0, 45.0, 90.0], (200, 1))
+    y = causal(x)
+    np.testing.assert_allclose(y, x, atol=1e-9)
+
+
+def test_causal_delays_a_step_by_about_the_group_delay() -> None:
+    x = np.zeros((120, 4))
+    x[40:] = 10.0
+    y = causal(x)
+    half = int(np.argmax(y[:, 0] > 5.0)) - 40
+    dc_delay = float(group_delay_samples(butterworth_sos(), [0.0], FS)[0])
+    assert 7.0 < dc_delay < 8.5
+    assert abs(half - dc_delay) <= 1.0
+
+
+def test_group_delay_in_passband_is_about_a_quarter_second() -> None:
+    gd = group_delay_s(butterworth_sos(), [0.0, 0.5, 1.0, 2.0], FS)
+    assert np.all(np.diff(gd) > 0)  # grows towards the cutoff
+    assert 0.24 < gd[0] < 0.27
+    assert gd[3] < 0.35
+
+
+def test_zero_phase_has_no_delay_and_causal_lags() -> None:
+    t = np.arange(600) / FS
+    x = np.column_stack([20 * np.sin(2 * np.pi * 0.5 * t)] * 4)
+    mid = slice(150, 450)
+    zp = zero_phase(x)
+    np.testing.assert_allclose(zp[mid], x[mid], atol=0.05)
+    lag = int(np.argmax(signal.correlate(causal(x)[mid, 0], x[mid, 0], mode="full"))) - (300 - 1)
+    assert 7 <= lag <= 9
+
+
+def test_zero_phase_accepts_short_signals() -> None:
+    x = _walk(5)
+    assert zero_phase(x).shape == (5, 4)
+    assert zero_phase(x[:1]).shape == (1, 4)
+
+
+@pytest.mark.parametrize("chunk", [1, 2, 3, 7, 64, 1000])
+def test_stage_equals_batch_bit_for_bit_whatever_the_chunking(chunk: int) -> None:
+    x = _walk(1000)
+    stage = CausalButterworth()
+    out = np.vstack([stage.process(x[i : i + chunk]) for i in range(0, len(x), chunk)])
+    assert np.array_equal(out, causal(x))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    n=st.integers(1, 200),
+    cuts=st.lists(st.integers(0, 200), max_size=12),
+    seed=st.integers(0, 2**16),
+)
+def test_stage_is_chunk_invariant_on_random_splits(n: int, cuts: list[int], seed: int) -> None:
+    x = _walk(n, seed)
+    bounds = sorted({0, n, *[c for c in cuts if c <= n]})
+    stage = CausalButterworth()
+    parts = [stage.process(x[a:b]) for a, b in itertools.pairwise(bounds)]
+    assert np.array_equal(np.vstack(parts), causal(x))
+
+
+def test_single_sample_shape_and_empty_chunk() -> None:
+    stage = CausalButterworth()
+    assert stage.process(np.zeros((0, 4))).shape == (0, 4)
+    assert stage.state is None
+    y = stage.process(np.array([1.0, 2.0, 3.0, 4.0]))
+    assert y.shape == (1, 4)
+    np.testing.assert_allclose(y[0], [1, 2, 3, 4], atol=1e-12)
+
+
+def test_reset_and_clone_start_fresh_streams() -> None:
+    x = _walk(300, 3)
+    stage = CausalButterworth()
+    stage.process(_walk(50, 9))
+    twin = stage.clone()
+    stage.reset()
+    assert np.array_equal(stage.process(x), causal(x))
+    assert np.array_equal(twin.process(x), causal(x))
+    assert repr(twin) == "CausalButterworth(order=10, cutoff=0.25, channels=4)"
+
+
+def test_bad_chunks_raise_and_leave_the_state_alone() -> None:
+    x = _walk(100)
+    stage = CausalButterworth()
+    first = stage.process(x[:50])
+    with pytest.raises(StreamprimError, match=r"expected shape \(n, 4\)"):
+        stage.process(np.zeros((3, 3)))
+    bad = x[50:60].copy()
+    bad[4, 2] = np.nan
+    with pytest.raises(SegmentationError, match="sample 54, column 2"):
+        stage.process(bad)
+    rest = stage.process(x[50:])
+    assert np.array_equal(np.vstack([first, rest]), causal(x))
+
+
+def test_batch_functions_reject_bad_input() -> None:
+    with pytest.raises(SegmentationError, match=r"\(n, channels\)"):
+        causal(np.zeros(10))
+    bad = np.zeros((10, 4))
+    bad[3, 1] = np.inf
+    with pytest.raises(SegmentationError, match="sample 3, column 1"):
+        zero_phase(bad)
