@@ -9,6 +9,8 @@ the keys an operator relies on are checked.
 
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import json
 import re
 import shlex
@@ -16,6 +18,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import threading
 import tomllib
 from pathlib import Path
 
@@ -379,3 +382,83 @@ def test_udev_rule_gives_a_stable_dialout_name() -> None:
     assert examples
     for e in examples:
         assert parse_udev_rules(e)
+
+
+# ---------------------------------------------------------------------------- health
+
+
+class _PublisherThread:
+    """A real TrackerPublisher (the daemon's MQTT side) on its own event-loop thread."""
+
+    def __init__(self, url: str, tracker: str) -> None:
+        self.url, self.tracker = url, tracker
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
+        self._thread.start()
+        self._stop = threading.Event()
+        self._done: concurrent.futures.Future[None] | None = None
+
+    def start(self) -> None:
+        from streamprim.publish.broker import BrokerSettings
+        from streamprim.publish.publisher import TrackerPublisher
+
+        ready = threading.Event()
+
+        async def main() -> None:
+            async with TrackerPublisher(BrokerSettings.from_url(self.url), self.tracker) as pub:
+                await pub.wait_connected(5)
+                ready.set()
+                await asyncio.to_thread(self._stop.wait)
+
+        self._done = asyncio.run_coroutine_threadsafe(main(), self._loop)
+        assert ready.wait(15), "the publisher did not connect"
+
+    def stop(self) -> None:
+        self._stop.set()
+        assert self._done is not None
+        self._done.result(15)
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(5)
+        self._loop.close()
+
+
+def _health(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
+    from streamprim.cli import main
+
+    rc = main(["-q", "health", *args])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.mark.broker
+def test_health_follows_the_daemons_retained_status(
+    mosquitto: object, capsys: pytest.CaptureFixture[str]
+) -> None:
+    url = mosquitto.url  # type: ignore[attr-defined]
+    # nothing published yet: unhealthy, and the reason says so
+    rc, _, err = _health(capsys, "--broker", url, "--tracker", "arm1", "--timeout", "1")
+    assert rc == 1
+    assert "no retained status from tracker 'arm1'" in err
+    daemon = _PublisherThread(url, "arm1")
+    daemon.start()
+    try:
+        rc, out, err = _health(capsys, "--broker", url, "--tracker", "arm1", "--timeout", "5")
+        assert rc == 0, err
+        assert out.startswith("arm1: online")
+        rc, out, _ = _health(capsys, "--broker", url, "--tracker", "+", "--timeout", "5")
+        assert rc == 0
+        assert out.splitlines()[0].startswith("arm1: online")
+    finally:
+        daemon.stop()
+    # the daemon left: its retained status is now offline
+    rc, _, err = _health(capsys, "--broker", url, "--tracker", "arm1", "--timeout", "5")
+    assert rc == 1
+    assert "tracker 'arm1' is offline" in err
+
+
+def test_health_reports_an_unreachable_broker(capsys: pytest.CaptureFixture[str]) -> None:
+    url = f"mqtt://user:secret@127.0.0.1:{free_port()}"
+    rc, _, err = _health(capsys, "--broker", url, "--tracker", "arm1", "--timeout", "0.5")
+    assert rc == 1
+    assert "cannot reach the broker mqtt://user@127.0.0.1:" in err
+    assert "secret" not in err
