@@ -462,3 +462,43 @@ def test_health_reports_an_unreachable_broker(capsys: pytest.CaptureFixture[str]
     assert rc == 1
     assert "cannot reach the broker mqtt://user@127.0.0.1:" in err
     assert "secret" not in err
+
+
+def test_example_config_file_resolves_with_the_daemons_loader(tmp_path: Path) -> None:
+    from streamprim.service.config import resolve
+
+    cfg = resolve({}, {}, UNIT_CONFIG)
+    assert [t.id for t in cfg.trackers] == ["arm1"]
+    assert cfg.trackers[0].port == "/dev/fastrak"
+    assert cfg.broker.url == "mqtt://localhost:1883"
+    # the commented second tracker is valid too, once uncommented
+    text = UNIT_CONFIG.read_text().replace("# [[tracker]]", "[[tracker]]")
+    text = text.replace('# id = "arm2"', 'id = "arm2"').replace("# port = ", "port = ")
+    two = tmp_path / "two.toml"
+    two.write_text(text)
+    assert [t.id for t in resolve({}, {}, two).trackers] == ["arm1", "arm2"]
+
+
+@pytest.mark.broker
+def test_health_with_the_config_file_needs_every_tracker_online(
+    mosquitto: object, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    url = mosquitto.url  # type: ignore[attr-defined]
+    conf = tmp_path / "streamprim.toml"
+    conf.write_text(
+        f'[broker]\nurl = "{url}"\n'
+        '[[tracker]]\nid = "arm1"\nport = "/dev/null"\n'
+        '[[tracker]]\nid = "arm2"\nport = "/dev/null"\n'
+    )
+    daemon = _PublisherThread(url, "arm1")
+    daemon.start()
+    try:
+        rc, _, err = _health(capsys, "--config", str(conf), "--timeout", "1")
+        assert rc == 1
+        assert "no retained status from tracker 'arm2'" in err
+        assert "arm1" not in err
+        rc, out, err = _health(capsys, "--config", str(conf), "--tracker", "arm1")
+        assert rc == 0, err
+        assert out.startswith("arm1: online")
+    finally:
+        daemon.stop()

@@ -7,10 +7,14 @@ retained status, and exits 0 if it says online, 1 otherwise with one line saying
 It is the health check of the Docker image, and a probe for any supervisor.
 
   streamprim health --broker mqtt://localhost:1883 --tracker arm1
+  streamprim health --config /etc/streamprim/streamprim.toml
 
-With --tracker + every tracker that has a retained status must be online. --max-age S
-also fails an online status older than S seconds (a daemon that hangs while its
-connection stays up); leave it out when the broker host's clock may differ from this one.
+The broker and the trackers are resolved as `streamprim run` resolves them (flags, then
+STREAMPRIM_* variables, then the config file): with a config file listing several
+trackers, each must be online. With --tracker + every tracker that has a retained status
+must be online. --max-age S also fails an online status older than S seconds (a daemon
+that hangs while its connection stays up); leave it out when the broker host's clock may
+differ from this one.
 
 Exit status: 0 online; 1 offline, stale, no status, or broker unreachable (the broker URL
 is shown without its password).
@@ -24,14 +28,15 @@ import os
 import sys
 import time
 from collections.abc import AsyncGenerator
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
 if TYPE_CHECKING:
+    from streamprim.publish.broker import BrokerSettings
     from streamprim.publish.subscriber import Event
 
 HELP = "check a daemon's retained MQTT status: exit 0 if online (for health checks)"
 ORDER = 95
-DEFAULT_BROKER = "mqtt://localhost:1883"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,14 +45,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="URL",
         help="MQTT broker, mqtt://[user:pass@]host[:port] or mqtts://... "
-        f"(default: $STREAMPRIM_BROKER, else {DEFAULT_BROKER})",
+        "(default: $STREAMPRIM_BROKER, the config file, else mqtt://localhost:1883)",
     )
     p.add_argument(
         "--tracker",
         default=None,
         metavar="ID",
         help="tracker id, or + for every tracker with a status "
-        "(default: $STREAMPRIM_TRACKER, else +)",
+        "(default: $STREAMPRIM_TRACKER, the config file's trackers, else arm1)",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="the daemon's TOML config file, for its broker and trackers "
+        "(default: $STREAMPRIM_CONFIG)",
     )
     p.add_argument(
         "--timeout",
@@ -72,8 +85,10 @@ def _age(status: dict[str, Any]) -> float | None:
     return None
 
 
-def _verdict(tracker: str, status: dict[str, Any], max_age: float | None) -> str | None:
+def _verdict(tracker: str, status: dict[str, Any] | None, max_age: float | None) -> str | None:
     """None if healthy, else why not."""
+    if status is None:
+        return f"no retained status from tracker {tracker!r} (has its daemon ever connected?)"
     state = status.get("state")
     age = _age(status)
     if state != "online":
@@ -84,18 +99,23 @@ def _verdict(tracker: str, status: dict[str, Any], max_age: float | None) -> str
     return None
 
 
-async def _check(broker_url: str, tracker: str, within_s: float, max_age: float | None) -> int:
+async def _check(
+    settings: BrokerSettings, trackers: list[str] | None, within_s: float, max_age: float | None
+) -> int:
+    """``trackers``: the ids that must be online; None: every tracker with a status."""
     from streamprim.errors import BrokerError
-    from streamprim.publish.broker import BrokerSettings
     from streamprim.publish.subscriber import ConnectionEvent, StatusEvent, Subscriber
 
-    settings = BrokerSettings.from_url(broker_url, connect_timeout_s=min(within_s, 5.0))
-    sub = Subscriber(settings, tracker=tracker, kinds=("status",), backoff_max_s=0.5)
+    one = trackers[0] if trackers is not None and len(trackers) == 1 else "+"
+    sub = Subscriber(settings, tracker=one, kinds=("status",), backoff_max_s=0.5)
     statuses: dict[str, dict[str, Any]] = {}
     connected = False
-    # Retained messages arrive right after the subscription; for "+" wait this long after
-    # the first one for the others.
+    # Retained messages arrive right after the subscription; when any tracker will do,
+    # wait this long after the first for the others.
     grace_s = 0.3
+
+    def complete() -> bool:
+        return trackers is not None and all(t in statuses for t in trackers)
 
     async def read() -> None:
         nonlocal connected
@@ -112,10 +132,11 @@ async def _check(broker_url: str, tracker: str, within_s: float, max_age: float 
                 if isinstance(ev, ConnectionEvent):
                     connected = connected or ev.connected
                 elif isinstance(ev, StatusEvent):
-                    statuses[ev.topic.tracker] = ev.status
-                    if tracker != "+":
+                    if trackers is None or ev.topic.tracker in trackers:
+                        statuses[ev.topic.tracker] = ev.status
+                    if complete():
                         return
-                    if first_at is None:
+                    if trackers is None and first_at is None:
                         first_at = loop.time()
         finally:
             await events.aclose()
@@ -127,36 +148,41 @@ async def _check(broker_url: str, tracker: str, within_s: float, max_age: float 
     except BrokerError as exc:
         print(f"streamprim health: unhealthy: {exc}", file=sys.stderr)
         return 1
-    if not statuses:
-        if not connected:
-            why = f"cannot reach the broker {settings.url} within {within_s:g} s"
-        else:
-            who = "any tracker" if tracker == "+" else f"tracker {tracker!r}"
-            why = (
-                f"no retained status from {who} on {settings.url} within {within_s:g} s "
-                "(has its daemon ever connected to this broker?)"
-            )
+    if not connected:
+        why = f"cannot reach the broker {settings.url} within {within_s:g} s"
         print(f"streamprim health: unhealthy: {why}", file=sys.stderr)
         return 1
-    problems = [p for t, s in sorted(statuses.items()) if (p := _verdict(t, s, max_age))]
+    if trackers is None and not statuses:
+        why = f"no retained status from any tracker on {settings.url} within {within_s:g} s"
+        print(f"streamprim health: unhealthy: {why}", file=sys.stderr)
+        return 1
+    names = sorted(statuses) if trackers is None else trackers
+    problems = [p for t in names if (p := _verdict(t, statuses.get(t), max_age))]
     if problems:
         for p in problems:
             print(f"streamprim health: unhealthy: {p}", file=sys.stderr)
         return 1
-    for t, s in sorted(statuses.items()):
+    for t in names:
+        s = statuses[t]
         counters = ", ".join(f"{k} {s[k]}" for k in ("frames", "segments", "queue_depth") if k in s)
         print(f"{t}: online" + (f" ({counters})" if counters else ""))
     return 0
 
 
 def run(args: argparse.Namespace) -> int:
-    from streamprim.errors import ConfigError
-    from streamprim.messages import validate_tracker_id
+    from dataclasses import replace
 
-    broker = args.broker or os.environ.get("STREAMPRIM_BROKER") or DEFAULT_BROKER
-    tracker = args.tracker or os.environ.get("STREAMPRIM_TRACKER") or "+"
-    if tracker != "+":
-        validate_tracker_id(tracker)
+    from streamprim.errors import ConfigError
+    from streamprim.service.config import config_file_from, resolve
+
     if not args.timeout > 0:
         raise ConfigError(f"--timeout: expected a positive number of seconds, got {args.timeout}")
-    return asyncio.run(_check(broker, tracker, float(args.timeout), args.max_age))
+    any_tracker = args.tracker == "+"
+    cfg = resolve(
+        {"--broker": args.broker, "--tracker": None if any_tracker else args.tracker},
+        os.environ,
+        config_file_from(str(args.config) if args.config else None, os.environ),
+    )
+    trackers = None if any_tracker else [t.id for t in cfg.trackers]
+    settings = replace(cfg.broker, connect_timeout_s=min(float(args.timeout), 5.0))
+    return asyncio.run(_check(settings, trackers, float(args.timeout), args.max_age))
