@@ -26,6 +26,10 @@ from streamprim.primitives.filtering import (
 
 FloatArray = npt.NDArray[np.float64]
 
+_SMALL_CHUNK = 8
+"""Chunks up to this many samples take the per-sample Python path (cheaper than sosfilt's
+call overhead of some 50 us); longer ones go to sosfilt. Both give the same bits."""
+
 
 class CausalButterworth:
     """Streaming low-pass filter with carried state.
@@ -48,7 +52,14 @@ class CausalButterworth:
         self.cutoff = cutoff
         self.channels = channels
         self._sos = butterworth_sos(order, cutoff)
-        self._zi: FloatArray | None = None
+        # (b0, b1, b2, a1, a2) of each section as Python floats, for the per-sample path.
+        self._coef = [
+            (float(r[0]), float(r[1]), float(r[2]), float(r[4]), float(r[5])) for r in self._sos
+        ]
+        # The carried state, per channel: [z0 of section 0, z1 of section 0, z0 of section 1,
+        # ...]. Kept as Python floats because most live chunks are one sample, where the
+        # loop below is ten times cheaper than a call of sosfilt (same arithmetic, same bits).
+        self._state: list[list[float]] | None = None
         self.samples_seen = 0
 
     @property
@@ -59,7 +70,13 @@ class CausalButterworth:
     @property
     def state(self) -> FloatArray | None:
         """The carried filter state ``(sections, 2, channels)``, or None before the first sample."""
-        return None if self._zi is None else self._zi.copy()
+        return None if self._state is None else self._zi_array(self._state)
+
+    def _zi_array(self, state: list[list[float]]) -> FloatArray:
+        c, s = self.channels, len(self._coef)
+        return np.ascontiguousarray(
+            np.array(state, dtype=np.float64).reshape(c, s, 2).transpose(1, 2, 0)
+        )
 
     def process(self, x: npt.ArrayLike) -> FloatArray:
         """Filter the next chunk of the stream.
@@ -90,15 +107,37 @@ class CausalButterworth:
                 f"CausalButterworth.process: sample {self.samples_seen + int(bad[0])}, column "
                 f"{int(bad[1])} is {arr[bad[0], bad[1]]!r}; angles must be finite"
             )
-        zi = steady_state_zi(self._sos, arr[0]) if self._zi is None else self._zi
-        out, zf = signal.sosfilt(self._sos, arr, axis=0, zi=zi)
-        self._zi = np.asarray(zf, dtype=np.float64)
+        if self._state is None:
+            zi0 = steady_state_zi(self._sos, arr[0])  # (s, 2, c)
+            self._state = zi0.transpose(2, 0, 1).reshape(self.channels, -1).tolist()
+        if n <= _SMALL_CHUNK:
+            out = np.array([self._step(row) for row in arr.tolist()], dtype=np.float64)
+        else:
+            y, zf = signal.sosfilt(self._sos, arr, axis=0, zi=self._zi_array(self._state))
+            self._state = np.asarray(zf).transpose(2, 0, 1).reshape(self.channels, -1).tolist()
+            out = np.asarray(y, dtype=np.float64)
         self.samples_seen += n
-        return np.asarray(out, dtype=np.float64)
+        return out
+
+    def _step(self, row: list[float]) -> list[float]:
+        """One sample through the cascade, exactly as scipy's sosfilt computes it
+        (transposed direct form II, section after section)."""
+        assert self._state is not None
+        out = []
+        for xc, st in zip(row, self._state, strict=True):
+            k = 0
+            for b0, b1, b2, a1, a2 in self._coef:
+                xn = b0 * xc + st[k]
+                st[k] = b1 * xc - a1 * xn + st[k + 1]
+                st[k + 1] = b2 * xc - a2 * xn
+                xc = xn
+                k += 2
+            out.append(xc)
+        return out
 
     def reset(self) -> None:
         """Forget the stream: the next sample starts it again in steady state."""
-        self._zi = None
+        self._state = None
         self.samples_seen = 0
 
     def clone(self) -> CausalButterworth:

@@ -178,6 +178,8 @@ class IncrementalSeg2:
                 f"IncrementalSeg2.push: sample {self.samples_seen + bad} is not finite "
                 f"(t={tt[bad]!r}, angles={xx[bad].tolist()!r})"
             )
+        if n == 1:
+            return self._push_one(float(tt[0]), xx[0])
         prev = xx[0] if self._last_x is None else self._last_x
         diff = np.empty_like(xx)
         diff[0] = xx[0] - prev
@@ -215,6 +217,50 @@ class IncrementalSeg2:
         self._last_x = xx[-1].copy()
         self._last_z = float(z[-1])
         return out
+
+    def _push_one(self, t: float, row: FloatArray) -> list[ClosedSegment]:
+        """One sample, with scalar arithmetic (the live path's usual chunk).
+
+        Computes z with the same operations in the same order as the vectorised path
+        (``(x - prev) * fs``, squares summed column by column), so the bits agree.
+        """
+        out: list[ClosedSegment] = []
+        i = self.samples_seen
+        moving = False
+        z = 0.0
+        if self._last_x is not None:
+            first = True
+            for a, b in zip(row.tolist(), self._last_x.tolist(), strict=True):
+                v = (a - b) * self.fs
+                z = v * v if first else z + v * v
+                first = False
+            moving = z > self.params.threshold
+        if moving:
+            if not self._open:
+                assert self._last_x is not None
+                self._open = True
+                self._start = i - 1
+                self._len = 0
+                self._put(self._last_t, self._last_x, self._last_z)
+            self._put(t, row, z)
+            if self._len > self.max_samples:
+                self._cut(out)
+        elif self._open:
+            self._emit(self._len, i, "rest", out)
+            self._open = False
+            self._len = 0
+        self.samples_seen = i + 1
+        self._last_t = t
+        self._last_x = row.copy()
+        self._last_z = z
+        return out
+
+    def _put(self, t: float, x: FloatArray, z: float) -> None:
+        k = self._len
+        self._bt[k] = t
+        self._bx[k] = x
+        self._bz[k] = z
+        self._len = k + 1
 
     def flush(self) -> list[ClosedSegment]:
         """End the stream: emit the open segment if it is long enough."""
@@ -255,7 +301,7 @@ class IncrementalSeg2:
     ) -> None:
         """Append moving samples to the open segment, cutting it at ``max_samples``."""
         k, m = 0, t.shape[0]
-        lo, hi = self.min_samples, self.max_samples
+        hi = self.max_samples
         while k < m:
             room = hi - self._len
             if m - k <= room:
@@ -266,15 +312,21 @@ class IncrementalSeg2:
             # Sample k would make the open segment longer than max_samples: cut it at its
             # slowest sample, as batch split_long does.
             self._append(t[k : k + 1], x[k : k + 1], z[k : k + 1])
-            c = lo + int(np.argmin(self._bz[lo : hi + 1]))
-            self._emit(c, self._start + hi, "max_duration", out)
-            rem = hi + 1 - c
-            self._bt[:rem] = self._bt[c : hi + 1].copy()
-            self._bx[:rem] = self._bx[c : hi + 1].copy()
-            self._bz[:rem] = self._bz[c : hi + 1].copy()
-            self._len = rem
-            self._start += c
+            self._cut(out)
             k += 1
+
+    def _cut(self, out: list[ClosedSegment]) -> None:
+        """The open segment holds ``max_samples + 1`` samples: cut it at its slowest sample,
+        as batch ``split_long`` does, and keep the rest open."""
+        lo, hi = self.min_samples, self.max_samples
+        c = lo + int(np.argmin(self._bz[lo : hi + 1]))
+        self._emit(c, self._start + hi, "max_duration", out)
+        rem = hi + 1 - c
+        self._bt[:rem] = self._bt[c : hi + 1].copy()
+        self._bx[:rem] = self._bx[c : hi + 1].copy()
+        self._bz[:rem] = self._bz[c : hi + 1].copy()
+        self._len = rem
+        self._start += c
 
     def __repr__(self) -> str:
         return f"IncrementalSeg2(params={self.params!r}, fs={self.fs}, channels={self.channels})"
