@@ -214,7 +214,7 @@ def test_segments_status_and_model_reach_a_subscriber(mosquitto: Mosquitto) -> N
                 broker, "arm1", fast(), model_card=card, counters=lambda: dict(counters)
             )
             async with pub:
-                await pub.wait_connected(5)
+                assert await pub.wait_connected(5)
                 assert pub._client is not None
                 assert socket_has_nodelay(pub._client)
                 for i in range(20):
@@ -361,7 +361,7 @@ def test_refused_credentials_are_a_clear_error(tmp_path: Path) -> None:
             settings = BrokerSettings.from_url(f"mqtt://ops:{password}@127.0.0.1:{broker.port}")
             pub = TrackerPublisher(settings, "arm1", fast())
             async with pub:
-                await pub.wait_connected(5)
+                assert await pub.wait_connected(5)
                 pub.submit(seg(0))
             return pub
 

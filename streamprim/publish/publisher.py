@@ -172,9 +172,12 @@ class TrackerPublisher:
     def connected(self) -> bool:
         return self._connected.is_set()
 
-    async def wait_connected(self, within_s: float | None = None) -> None:
-        """Wait for the first (or next) connection; raises the fatal error if refused."""
-        waiter = asyncio.create_task(self._connected.wait())
+    async def wait_connected(self, within_s: float | None = None) -> bool:
+        """Wait up to ``within_s`` for a connection; return whether there is one.
+
+        Raises the :class:`BrokerError` if the broker refused the credentials.
+        """
+        waiter = asyncio.ensure_future(self._connected.wait())
         task = self._task
         try:
             waits: set[asyncio.Future[Any]] = {waiter}
@@ -185,8 +188,7 @@ class TrackerPublisher:
             waiter.cancel()
         if self._fatal is not None:
             raise self._fatal
-        if not self._connected.is_set():
-            raise BrokerError(f"cannot connect to broker {self.broker.url} within {within_s} s")
+        return self._connected.is_set()
 
     def status_payload(self, state: str) -> dict[str, Any]:
         out: dict[str, Any] = {

@@ -1,0 +1,91 @@
+"""Run several trackers in one process until the sources end or a signal arrives.
+
+Each tracker has its own source, pipeline (stage state, ``seq``) and listeners, and runs as
+one task of an :class:`asyncio.TaskGroup`. SIGINT/SIGTERM set a stop event: every tracker
+stops reading, finishes the segment in progress (``flush``), its publisher delivers the
+queue and publishes ``offline``, and :func:`serve` returns. A tracker that fails (its port
+cannot be opened, its recording is bad) is logged and does not stop the others; the first
+such error is raised once all have ended, so the command exits non-zero.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import signal
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+
+from streamprim.errors import StreamprimError
+from streamprim.service.pipeline import Counters, Listener, TrackerPipeline, run_tracker
+from streamprim.service.sources import Source
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrackerJob:
+    """What one tracker runs: where the samples come from, its stages, its listeners."""
+
+    source: Source
+    pipeline: TrackerPipeline
+    listeners: Sequence[Listener]
+
+
+@contextlib.contextmanager
+def stop_on_signals(stop: asyncio.Event) -> Iterator[None]:
+    """SIGINT and SIGTERM set ``stop`` (a second one interrupts at once)."""
+    loop = asyncio.get_running_loop()
+    installed: list[signal.Signals] = []
+
+    def handler(sig: signal.Signals) -> None:
+        if stop.is_set():
+            log.warning("second %s: stopping without finishing", sig.name)
+            raise KeyboardInterrupt
+        log.info(
+            "%s received: finishing the segment in progress, flushing, going offline", sig.name
+        )
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, handler, sig)
+            installed.append(sig)
+        except (NotImplementedError, RuntimeError):  # not the main thread
+            pass
+    try:
+        yield
+    finally:
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+
+
+async def serve(jobs: Sequence[TrackerJob], stop: asyncio.Event) -> dict[str, Counters]:
+    """Run every job to its end (or until ``stop``); return each tracker's counters."""
+    results: dict[str, Counters] = {}
+    errors: list[StreamprimError] = []
+
+    async def one(job: TrackerJob) -> None:
+        tid = job.pipeline.tracker
+        try:
+            results[tid] = await run_tracker(job.source, job.pipeline, job.listeners, stop)
+            c = results[tid]
+            log.info(
+                "tracker %s: done: %d frames, %d segments, %d serial faults",
+                tid,
+                c.frames,
+                c.segments,
+                c.serial_faults,
+            )
+        except StreamprimError as exc:
+            log.error("tracker %s: %s", tid, exc)
+            results[tid] = job.pipeline.counters
+            errors.append(exc)
+
+    async with asyncio.TaskGroup() as tg:
+        for job in jobs:
+            tg.create_task(one(job), name=f"tracker-{job.pipeline.tracker}")
+    if errors:
+        raise errors[0]
+    return results

@@ -1,0 +1,317 @@
+"""One tracker's pipeline: station samples -> frames -> angles -> segments -> messages.
+
+``source -> FrameAssembler -> OnlineIK -> CausalButterworth -> IncrementalSeg2 -> Classifier
+-> listeners``, the same stages and settings as ``streamprim classify`` (docs/development.md,
+"The online path"). :class:`TrackerPipeline` is synchronous and vectorised per chunk: a chunk
+of any size goes through each stage as one numpy call, so replay at ``--speed max`` is
+limited by numpy, not by Python per sample. :func:`run_tracker` drives it from a source and
+fans its output out to :class:`Listener` objects (publisher, printer, recorder, LSL, mirror).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from streamprim.errors import ConfigError, StreamprimError
+from streamprim.messages import SegmentMessage, validate_tracker_id
+from streamprim.primitives.model import PrimitiveModel
+from streamprim.publish.spool import SeqCounter
+from streamprim.service.sources import Source, StationChunk
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class AnglesChunk:
+    """Joint angles of consecutive frames: ``t`` ``(n,)`` s; ``raw`` (IK) and ``filtered``
+    (causal Butterworth) ``(n, 4)`` degrees."""
+
+    t: FloatArray
+    raw: FloatArray
+    filtered: FloatArray
+
+
+@dataclass
+class Counters:
+    """What a tracker's status reports (all counts since start)."""
+
+    samples: int = 0
+    frames: int = 0
+    incomplete_frames: int = 0
+    segments: int = 0
+    serial_faults: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return {
+            "samples": self.samples,
+            "frames": self.frames,
+            "incomplete_frames": self.incomplete_frames,
+            "segments": self.segments,
+            "serial_faults": self.serial_faults,
+        }
+
+
+@dataclass(frozen=True)
+class TrackerInfo:
+    """Given to listeners at start: who the tracker is and what feeds it."""
+
+    tracker: str
+    source: str
+    model: PrimitiveModel
+    model_card: dict[str, Any]
+
+
+@dataclass(frozen=True, eq=False)
+class StepOutput:
+    """What one chunk produced: its angles and the segments it closed (with the
+    ``perf_counter`` time the closing chunk arrived, for latency)."""
+
+    angles: AnglesChunk | None
+    segments: list[SegmentMessage] = field(default_factory=list)
+    arrived: float = 0.0
+
+
+class Listener:
+    """Receives a tracker's stream. Override what you need; every method is optional.
+
+    ``on_*`` are called synchronously on the pipeline's task and must not block (queue,
+    buffer or write a little); ``start``/``stop`` may do I/O.
+    """
+
+    async def start(self, info: TrackerInfo) -> None:
+        return None
+
+    def on_samples(self, chunk: StationChunk) -> None:
+        return None
+
+    def on_angles(self, angles: AnglesChunk) -> None:
+        return None
+
+    def on_segment(self, msg: SegmentMessage) -> None:
+        return None
+
+    def on_fault(self, what: str) -> None:
+        """A serial fault or a recovery (one line, operator-readable)."""
+        return
+
+    async def stop(self) -> None:
+        return None
+
+
+def model_card(model: PrimitiveModel) -> dict[str, Any]:
+    """The retained model card: id, f, k, points, threshold, and the online settings
+    (sampling rate, filter, segmenter) the live path runs with."""
+    return {
+        "id": model.model_id,
+        "f": model.n_components_,
+        "k": model.n_clusters_,
+        "points": model.points,
+        "position_correction": model.position_correction,
+        "known_threshold": float(model.known_threshold),
+        **model.settings.to_dict(),
+    }
+
+
+def load_model(spec: str) -> PrimitiveModel:
+    """``"default"`` (the shipped model) or a path to a model file."""
+    from streamprim.resources import model_path
+
+    path = model_path() if spec in ("default", "") else Path(spec)
+    if not path.exists():
+        raise ConfigError(f"model {spec!r}: no such file {path}")
+    return PrimitiveModel.load(path)
+
+
+class TrackerPipeline:
+    """The stages of one tracker, with their state, a ``seq`` counter and counters.
+
+    ``push(chunk)`` runs a chunk through every stage and returns its angles and the
+    segments it closed, numbered ``seq`` = 0, 1, 2, ... (or from ``seq``'s persisted
+    state). ``finish()`` ends the stream and emits the segment still open, if long enough.
+    ``wall`` stamps ``detected_at`` (Unix time) on each message.
+    """
+
+    def __init__(
+        self,
+        tracker: str,
+        model: PrimitiveModel,
+        *,
+        stations: int = 4,
+        orientation_kind: Any = None,
+        calibration: Any = None,
+        seq: SeqCounter | None = None,
+        source: str | None = None,
+        wall: Callable[[], float] = time.time,
+    ) -> None:
+        from streamprim.primitives.classify import Classifier
+        from streamprim.primitives.segmentation import Seg2Params
+        from streamprim.stages.filter import CausalButterworth
+        from streamprim.stages.frames import FrameAssembler
+        from streamprim.stages.ik import OnlineIK
+        from streamprim.stages.seg2 import IncrementalSeg2
+
+        self.tracker = validate_tracker_id(tracker)
+        self.model = model
+        s = model.settings
+        if s.segmenter != "seg2":
+            raise ConfigError(
+                f"model {model.model_id} was trained with {s.segmenter}; the live path "
+                f"segments with SEG-2 only (retrain with --segmenter seg2)"
+            )
+        self.frames = FrameAssembler(stations, orientation_kind)
+        self.ik = OnlineIK(calibration=calibration) if calibration is not None else OnlineIK()
+        self.filter = CausalButterworth(s.filter_order, s.filter_cutoff)
+        self.seg = IncrementalSeg2(Seg2Params(**dict(s.segmenter_params)), fs=s.fs_hz)
+        self.classifier = Classifier(model)
+        self.seq = seq if seq is not None else SeqCounter()
+        self.source = source
+        self.counters = Counters()
+        self._wall = wall
+
+    def push(self, chunk: StationChunk) -> StepOutput:
+        c = self.counters
+        c.samples += len(chunk)
+        c.serial_faults += chunk.faults
+        assembled = self.frames.push(chunk.t, chunk.station, chunk.xyz, chunk.orientation)
+        c.incomplete_frames += len(assembled.incomplete)
+        c.frames += len(assembled.frames)
+        t, raw = self._ik(assembled.frames)
+        return self._downstream(t, raw, chunk.arrived)
+
+    def finish(self) -> StepOutput:
+        """End of stream: flush the frame assembler, the IK and the segmenter."""
+        assembled = self.frames.flush()
+        self.counters.incomplete_frames += len(assembled.incomplete)
+        flush_ik = getattr(self.ik, "flush", None)
+        out_t: list[FloatArray] = []
+        out_a: list[FloatArray] = []
+        if flush_ik is not None:
+            t, raw = self._ik_result(flush_ik())
+            out_t.append(t)
+            out_a.append(raw)
+        t = np.concatenate(out_t) if out_t else np.zeros(0)
+        raw = np.concatenate(out_a) if out_a else np.zeros((0, 4))
+        step = self._downstream(t, raw, time.perf_counter())
+        closed = self.seg.flush()
+        msgs = step.segments + self._classify(closed)
+        return StepOutput(step.angles, msgs, step.arrived)
+
+    # -- internals
+    def _ik_result(self, res: Any) -> tuple[FloatArray, FloatArray]:
+        if isinstance(res, tuple):
+            t, ang = res
+        else:
+            t, ang = res.t, res.angles
+        return np.asarray(t, dtype=np.float64), np.asarray(ang, dtype=np.float64)
+
+    def _ik(self, frames: Any) -> tuple[FloatArray, FloatArray]:
+        if len(frames) == 0:
+            return np.zeros(0), np.zeros((0, 4))
+        return self._ik_result(self.ik.process(frames))
+
+    def _downstream(self, t: FloatArray, raw: FloatArray, arrived: float) -> StepOutput:
+        if t.shape[0] == 0:
+            return StepOutput(None, [], arrived)
+        filtered = self.filter.process(raw)
+        closed = self.seg.push(t, filtered)
+        return StepOutput(AnglesChunk(t, raw, filtered), self._classify(closed), arrived)
+
+    def _classify(self, closed: Sequence[Any]) -> list[SegmentMessage]:
+        out: list[SegmentMessage] = []
+        for seg in closed:
+            msg = self.classifier.classify(
+                seg.t, seg.angles, tracker=self.tracker, seq=self.seq.take()
+            )
+            extra: dict[str, Any] = {"detected_at": self._wall()}
+            if self.source is not None and msg.source is None:
+                extra["source"] = self.source
+            from dataclasses import replace
+
+            out.append(replace(msg, **extra))
+        self.counters.segments += len(out)
+        return out
+
+
+def dispatch(step: StepOutput, listeners: Sequence[Listener]) -> None:
+    for lst in listeners:
+        if step.angles is not None:
+            lst.on_angles(step.angles)
+        for msg in step.segments:
+            lst.on_segment(msg)
+
+
+async def run_tracker(
+    source: Source,
+    pipeline: TrackerPipeline,
+    listeners: Sequence[Listener],
+    stop: asyncio.Event | None = None,
+) -> Counters:
+    """Feed ``source`` through ``pipeline`` to ``listeners`` until the source ends or
+    ``stop`` is set; then finish the segment in progress and stop the listeners.
+
+    A :class:`StreamprimError` from the source (e.g. a bad recording line) ends the stream
+    after everything before it has been delivered, and is re-raised.
+    """
+    stop = stop if stop is not None else asyncio.Event()
+    info = TrackerInfo(
+        pipeline.tracker, source.description, pipeline.model, model_card(pipeline.model)
+    )
+    started: list[Listener] = []
+    error: BaseException | None = None
+    try:
+        for lst in listeners:
+            await lst.start(info)
+            started.append(lst)
+        it = source.chunks().__aiter__()
+        stopper = asyncio.ensure_future(stop.wait())
+        try:
+            while not stop.is_set():
+                nxt = asyncio.ensure_future(it.__anext__())
+                done, _ = await asyncio.wait({nxt, stopper}, return_when=asyncio.FIRST_COMPLETED)
+                if nxt not in done:
+                    nxt.cancel()
+                    with contextlib.suppress(asyncio.CancelledError, StopAsyncIteration):
+                        await nxt
+                    break
+                try:
+                    chunk = nxt.result()
+                except StopAsyncIteration:
+                    break
+                for lst in started:
+                    lst.on_samples(chunk)
+                    if chunk.faults:
+                        lst.on_fault(f"{chunk.faults} serial faults")
+                dispatch(pipeline.push(chunk), started)
+        finally:
+            stopper.cancel()
+            with contextlib.suppress(Exception):
+                await it.aclose()  # type: ignore[attr-defined]
+    except StreamprimError as exc:
+        error = exc
+    finally:
+        # finish the segment in progress: it is real data even if the stream was cut
+        try:
+            dispatch(pipeline.finish(), started)
+        except StreamprimError as exc:  # pragma: no cover - defensive
+            log.error("tracker %s: cannot finish the last segment: %s", pipeline.tracker, exc)
+        for lst in reversed(started):
+            try:
+                await lst.stop()
+            except StreamprimError as exc:
+                log.error("tracker %s: %s", pipeline.tracker, exc)
+                error = error or exc
+    if error is not None:
+        raise error
+    return pipeline.counters
