@@ -15,7 +15,7 @@ import contextlib
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,7 @@ from streamprim.service.sources import Source, StationChunk
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
+RATE_FRAMES = 1024
 
 
 @dataclass(frozen=True, eq=False)
@@ -156,7 +157,6 @@ class TrackerPipeline:
         wall: Callable[[], float] = time.time,
     ) -> None:
         from streamprim.primitives.classify import Classifier
-        from streamprim.primitives.segmentation import Seg2Params
         from streamprim.stages.filter import CausalButterworth
         from streamprim.stages.frames import FrameAssembler
         from streamprim.stages.ik import OnlineIK
@@ -173,12 +173,16 @@ class TrackerPipeline:
         self.frames = FrameAssembler(stations, orientation_kind)
         self.ik = OnlineIK(calibration=calibration) if calibration is not None else OnlineIK()
         self.filter = CausalButterworth(s.filter_order, s.filter_cutoff)
-        self.seg = IncrementalSeg2(Seg2Params(**dict(s.segmenter_params)), fs=s.fs_hz)
+        self.seg = IncrementalSeg2(s.segmenter_object(), fs=s.fs_hz)
         self.classifier = Classifier(model)
         self.seq = seq if seq is not None else SeqCounter()
         self.source = source
         self.counters = Counters()
         self._wall = wall
+        # the stream's rate for the messages' fs_hz, as batch classify measures it
+        # (1 / median frame interval), from the first RATE_FRAMES frames (bounded memory)
+        self._rate_t = np.empty(RATE_FRAMES + 1)
+        self._rate_n = 0
 
     def push(self, chunk: StationChunk) -> StepOutput:
         c = self.counters
@@ -221,9 +225,21 @@ class TrackerPipeline:
             return np.zeros(0), np.zeros((0, 4))
         return self._ik_result(self.ik.process(frames))
 
+    @property
+    def stream_rate(self) -> float | None:
+        """1 / median frame interval over the first frames (Hz), None before two."""
+        if self._rate_n < 2:
+            return None
+        dt = float(np.median(np.diff(self._rate_t[: self._rate_n])))
+        return 1.0 / dt if dt > 0 else None
+
     def _downstream(self, t: FloatArray, raw: FloatArray, arrived: float) -> StepOutput:
         if t.shape[0] == 0:
             return StepOutput(None, [], arrived)
+        if self._rate_n <= RATE_FRAMES:
+            k = min(t.shape[0], RATE_FRAMES + 1 - self._rate_n)
+            self._rate_t[self._rate_n : self._rate_n + k] = t[:k]
+            self._rate_n += k
         filtered = self.filter.process(raw)
         closed = self.seg.push(t, filtered)
         return StepOutput(AnglesChunk(t, raw, filtered), self._classify(closed), arrived)
@@ -234,12 +250,7 @@ class TrackerPipeline:
             msg = self.classifier.classify(
                 seg.t, seg.angles, tracker=self.tracker, seq=self.seq.take()
             )
-            extra: dict[str, Any] = {"detected_at": self._wall()}
-            if self.source is not None and msg.source is None:
-                extra["source"] = self.source
-            from dataclasses import replace
-
-            out.append(replace(msg, **extra))
+            out.append(replace(msg, detected_at=self._wall()))
         self.counters.segments += len(out)
         return out
 
