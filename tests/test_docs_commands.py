@@ -335,3 +335,21 @@ def test_the_commands_of_each_page_run(
 ) -> None:
     work = _scratch(tmp_path, corpus_dir)
     assert _run_page(page, work, docs_broker) > 0
+
+
+_LINK = re.compile(r"\]\(([^)#\s]+)(?:#[^)]*)?\)")
+
+
+def test_the_index_links_every_page_and_every_link_resolves() -> None:
+    index = ROOT / "docs" / "README.md"
+    text = index.read_text(encoding="utf-8")
+    linked = set(_LINK.findall(text))
+    for page in sorted((ROOT / "docs").glob("*.md")):
+        if page.name != "README.md":
+            assert page.name in linked, f"docs/README.md does not link {page.name}"
+    for page in PAGES:
+        for target in _LINK.findall(page.read_text(encoding="utf-8")):
+            if "://" in target or target.startswith("mailto:"):
+                continue
+            path = (page.parent / target).resolve()
+            assert path.exists(), f"{page.relative_to(ROOT)}: broken link {target}"
