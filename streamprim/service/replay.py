@@ -128,9 +128,9 @@ async def replay(
 def _calibration(path: Path | None) -> object | None:
     if path is None:
         return None
-    from streamprim.kinematics import load_calibration  # type: ignore[attr-defined]
+    from streamprim.kinematics.calibration import Calibration
 
-    return load_calibration(path)
+    return Calibration.load(path)
 
 
 __all__ = ["StationChunk", "open_recording", "replay"]
