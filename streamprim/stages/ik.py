@@ -1,0 +1,321 @@
+"""Streaming stage: frames of four sensor positions -> joint angles (online inverse kinematics).
+
+:class:`OnlineIK` is what ``streamprim classify``, ``streamprim angles`` and the live service
+run between :class:`~streamprim.stages.frames.FrameAssembler` and the filter:
+
+1. **Station time alignment.** A FASTRAK measures its receivers one after another in a
+   120 Hz cycle, so station k of a frame is sampled ``(k - 1)/120`` s after station 1: in a
+   fast reach the finger sensor would be read ~25 ms (a few cm) late. Each station is
+   linearly interpolated to the frame time (station 1's sample time) between its sample in
+   the previous frame and in this one; causal, no added latency. The first frame, and a frame
+   after a gap longer than :data:`MAX_ALIGN_GAP_S`, are used as sampled.
+2. **Calibration.** Without a calibration the stage buffers the first ``calibration_s``
+   seconds (default :data:`DEFAULT_CALIBRATION_S`) of frames, runs
+   :func:`~streamprim.kinematics.calibrate` on them, then emits the angles of the buffered
+   frames and of every later frame. If the upper arm moved too little in that window it
+   keeps buffering and retries every :data:`RETRY_S` s of data, up to ``max_calibration_s``;
+   then (or at :meth:`OnlineIK.flush` with too little movement) it raises
+   :class:`~streamprim.errors.KinematicsError`. Given a calibration, it emits from the first
+   frame.
+3. **Inverse kinematics** with the shoulder drift filter (:class:`~streamprim.kinematics.
+   IKSolver`).
+
+The output is identical whether frames arrive whole, in chunks, or one at a time (the
+calibration window is fixed by time, not by chunk; each frame's solve is independent of its
+batch; the carried state is explicit). :func:`recording_angles` is the batch equivalent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from streamprim.errors import KinematicsError
+from streamprim.kinematics.calibration import Calibration, ShoulderTracking, calibrate
+from streamprim.kinematics.inverse import IKSolver, joint_positions
+from streamprim.recordings import Frames, Recording
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_CALIBRATION_S = 5.0
+"""Seconds of frames buffered for functional calibration when no calibration is given."""
+
+DEFAULT_MAX_CALIBRATION_S = 30.0
+"""Longest the stage buffers while the arm moves too little to calibrate."""
+
+RETRY_S = 1.0
+"""After a failed calibration, retry each time this much more data has arrived (s)."""
+
+MAX_ALIGN_GAP_S = 0.2
+"""Station time alignment only interpolates across gaps up to this long (s)."""
+
+STATIONS = 4
+
+
+@dataclass(frozen=True, eq=False)
+class IKChunk:
+    """Angles for a run of frames.
+
+    ``t`` ``(n,)`` s frame times; ``angles`` ``(n, 4)`` deg [sfe, saa, hr, er];
+    ``shoulder_cm`` ``(n, 3)`` the tracked shoulder centre (transmitter frame);
+    ``residual_cm`` ``(n,)`` RMS model-to-sensor distance of each frame's fit.
+    """
+
+    t: FloatArray
+    angles: FloatArray
+    shoulder_cm: FloatArray
+    residual_cm: FloatArray
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    @classmethod
+    def empty(cls) -> IKChunk:
+        return cls(np.zeros(0), np.zeros((0, 4)), np.zeros((0, 3)), np.zeros(0))
+
+    @staticmethod
+    def concatenate(parts: list[IKChunk]) -> IKChunk:
+        if not parts:
+            return IKChunk.empty()
+        return IKChunk(
+            t=np.concatenate([p.t for p in parts]),
+            angles=np.concatenate([p.angles for p in parts]),
+            shoulder_cm=np.concatenate([p.shoulder_cm for p in parts]),
+            residual_cm=np.concatenate([p.residual_cm for p in parts]),
+        )
+
+    def joints(self, calibration: Calibration) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Shoulder, elbow, wrist ``(n, 3)`` cm in the body frame (origin: the calibrated
+        shoulder centre; the shoulder row shows its drift)."""
+        return joint_positions(self.angles, calibration, self.shoulder_cm)
+
+
+class OnlineIK:
+    """Frames in, joint angles out, calibrated from the first seconds or from a file.
+
+    ``calibration``: use this calibration from the first frame (no buffering).
+    ``calibration_s``: seconds buffered for functional calibration otherwise.
+    ``max_calibration_s``: how long to keep buffering while the arm moves too little.
+    ``align_stations``: interpolate each station to the frame time (recommended).
+    ``body_rotation``, ``tracking``: passed to :func:`calibrate` (body axes, shoulder-drift
+    filter) when the stage calibrates itself.
+
+    State: the calibration (``calibration_``, None while buffering), the buffered frames,
+    the previous frame (for the alignment) and the solver's shoulder filter.
+    """
+
+    def __init__(
+        self,
+        calibration: Calibration | None = None,
+        *,
+        calibration_s: float = DEFAULT_CALIBRATION_S,
+        max_calibration_s: float = DEFAULT_MAX_CALIBRATION_S,
+        align_stations: bool = True,
+        body_rotation: tuple[tuple[float, float, float], ...] | None = None,
+        tracking: ShoulderTracking | None = None,
+    ) -> None:
+        if not (calibration_s > 0 and np.isfinite(calibration_s)):
+            raise KinematicsError(
+                f"calibration_s must be a positive number of s; got {calibration_s!r}"
+            )
+        if not max_calibration_s >= calibration_s:
+            raise KinematicsError(
+                f"max_calibration_s ({max_calibration_s!r}) must be >= calibration_s "
+                f"({calibration_s!r})"
+            )
+        self.calibration = calibration
+        self.calibration_s = float(calibration_s)
+        self.max_calibration_s = float(max_calibration_s)
+        self.align_stations = bool(align_stations)
+        self.body_rotation = body_rotation
+        self.tracking = tracking
+        self.reset()
+
+    # -- state -------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Back to the state right after construction (a given calibration is kept)."""
+        self.calibration_: Calibration | None = self.calibration
+        self._solver: IKSolver | None = (
+            None if self.calibration is None else IKSolver(self.calibration)
+        )
+        self._buffer: list[tuple[FloatArray, FloatArray]] = []  # (t (n,), aligned (n, 4, 3))
+        self._t0: float | None = None
+        self._next_try: float | None = None
+        self._prev_pos: FloatArray | None = None  # (4, 3) previous frame as sampled
+        self._prev_st: FloatArray | None = None  # (4,) its station times
+
+    def clone(self) -> OnlineIK:
+        """A fresh stage with the same parameters (no state)."""
+        return OnlineIK(
+            self.calibration,
+            calibration_s=self.calibration_s,
+            max_calibration_s=self.max_calibration_s,
+            align_stations=self.align_stations,
+            body_rotation=self.body_rotation,
+            tracking=self.tracking,
+        )
+
+    @property
+    def calibrated(self) -> bool:
+        """Whether angles are being emitted (calibration given or done)."""
+        return self._solver is not None
+
+    @property
+    def buffered(self) -> int:
+        """Frames held while waiting for calibration."""
+        return sum(int(t.shape[0]) for t, _ in self._buffer)
+
+    # -- processing --------------------------------------------------------------------------
+
+    def process(self, frames: Frames) -> tuple[FloatArray, FloatArray]:
+        """Frames in; ``(t (k,), angles (k, 4) deg)`` out for the frames now solvable."""
+        out = self.process_detailed(frames)
+        return out.t, out.angles
+
+    def process_detailed(self, frames: Frames) -> IKChunk:
+        """Like :meth:`process`, with the tracked shoulder and the fit residual."""
+        if frames.stations != STATIONS:
+            raise KinematicsError(
+                f"inverse kinematics needs {STATIONS} stations per frame (upper arm, lower arm, "
+                f"wrist, finger); got {frames.stations}"
+            )
+        n = len(frames)
+        if n == 0:
+            return IKChunk.empty()
+        t = np.asarray(frames.t, dtype=np.float64)
+        pos = self._align(frames)
+        if self._solver is not None:
+            return self._solve(t, pos)
+        return self._buffer_and_maybe_calibrate(t, pos, final=False)
+
+    def flush(self) -> IKChunk:
+        """End of stream: calibrate on whatever is buffered (if not yet) and emit it.
+
+        Raises :class:`KinematicsError` if the buffered frames cannot be calibrated.
+        """
+        if self._solver is not None or not self._buffer:
+            return IKChunk.empty()
+        return self._buffer_and_maybe_calibrate(np.zeros(0), np.zeros((0, 4, 3)), final=True)
+
+    # -- internals ---------------------------------------------------------------------------
+
+    def _align(self, frames: Frames) -> FloatArray:
+        pos = np.asarray(frames.positions, dtype=np.float64)
+        st = np.asarray(frames.station_t, dtype=np.float64)
+        if not self.align_stations:
+            return pos
+        n = pos.shape[0]
+        if self._prev_pos is None or self._prev_st is None:
+            prev_pos = np.concatenate([pos[:1], pos[:-1]])
+            prev_st = np.concatenate([st[:1], st[:-1]])
+            first_raw = True
+        else:
+            prev_pos = np.concatenate([self._prev_pos[None], pos[:-1]])
+            prev_st = np.concatenate([self._prev_st[None], st[:-1]])
+            first_raw = False
+        target = np.asarray(frames.t, dtype=np.float64)[:, None]  # (n, 1)
+        span = st - prev_st  # (n, 4)
+        ok = (span > 0.0) & (span <= MAX_ALIGN_GAP_S) & (target >= prev_st) & (target <= st)
+        if first_raw:
+            ok[0, :] = False
+        w = np.where(ok, (target - prev_st) / np.where(ok, span, 1.0), 1.0)  # weight of this sample
+        aligned = prev_pos + w[:, :, None] * (pos - prev_pos)
+        # exactly the sample where no interpolation applies (w == 1 gives it too, but be exact)
+        aligned = np.where(ok[:, :, None], aligned, pos)
+        self._prev_pos = pos[n - 1].copy()
+        self._prev_st = st[n - 1].copy()
+        return np.asarray(aligned, dtype=np.float64)
+
+    def _solve(self, t: FloatArray, pos: FloatArray) -> IKChunk:
+        assert self._solver is not None
+        res = self._solver.solve(pos, t)
+        return IKChunk(
+            t=t.copy(), angles=res.angles, shoulder_cm=res.shoulder_cm, residual_cm=res.residual_cm
+        )
+
+    def _buffer_and_maybe_calibrate(
+        self, t: FloatArray, pos: FloatArray, *, final: bool
+    ) -> IKChunk:
+        if t.shape[0]:
+            if self._t0 is None:
+                self._t0 = float(t[0])
+                self._next_try = self._t0 + self.calibration_s
+            self._buffer.append((t, pos))
+        assert self._t0 is not None
+        assert self._next_try is not None
+        all_t = np.concatenate([b[0] for b in self._buffer])
+        all_p = np.concatenate([b[1] for b in self._buffer])
+        while True:
+            if final:
+                cut = all_t.shape[0]
+            else:
+                # the window is every frame before the try time; it closes once a frame at
+                # or past that time has arrived
+                cut = int(np.searchsorted(all_t, self._next_try, side="left"))
+                if cut >= all_t.shape[0]:
+                    self._buffer = [(all_t, all_p)]
+                    return IKChunk.empty()
+            try:
+                calib = calibrate(
+                    all_p[:cut],
+                    all_t[:cut],
+                    body_rotation=self.body_rotation,
+                    tracking=self.tracking,
+                )
+            except KinematicsError as exc:
+                if final:
+                    raise KinematicsError(
+                        f"{exc} (end of data after {all_t[-1] - self._t0:.1f} s of frames)"
+                    ) from exc
+                if self._next_try - self._t0 >= self.max_calibration_s:
+                    raise KinematicsError(
+                        f"{exc} (gave up after {self.max_calibration_s:g} s of frames)"
+                    ) from exc
+                self._next_try = min(self._next_try + RETRY_S, self._t0 + self.max_calibration_s)
+                continue
+            break
+        self.calibration_ = calib
+        self._solver = IKSolver(calib)
+        self._buffer = []
+        return self._solve(all_t, all_p)
+
+
+def recording_angles(
+    rec: Recording,
+    calibration: Calibration | None = None,
+    *,
+    calibration_s: float = DEFAULT_CALIBRATION_S,
+) -> tuple[FloatArray, FloatArray]:
+    """``(t (n,), angles (n, 4) deg)`` of a recording: exactly what :class:`OnlineIK` gives.
+
+    ``calibration``: a calibration to use (else functional calibration on the first
+    ``calibration_s`` seconds).
+    """
+    out = recording_ik(rec, calibration, calibration_s=calibration_s)[0]
+    return out.t, out.angles
+
+
+def recording_ik(
+    rec: Recording,
+    calibration: Calibration | None = None,
+    *,
+    calibration_s: float = DEFAULT_CALIBRATION_S,
+) -> tuple[IKChunk, Calibration]:
+    """The full online-IK output of a recording and the calibration it used."""
+    stage = OnlineIK(calibration, calibration_s=calibration_s)
+    frames = rec.frames()
+    parts = [stage.process_detailed(frames), stage.flush()]
+    assert stage.calibration_ is not None
+    return IKChunk.concatenate(parts), stage.calibration_
+
+
+__all__ = [
+    "DEFAULT_CALIBRATION_S",
+    "IKChunk",
+    "OnlineIK",
+    "recording_angles",
+    "recording_ik",
+]
