@@ -211,6 +211,8 @@ class ArmSimulator:
 
         d.time = self.time
         mujoco.mj_getState(m, d, state0, self._spec)
+        bad = int(mujoco.mjtWarning.mjWARN_BADQACC)
+        bad_before = int(d.warning[bad].number)
         if n:
             states, _ = rollout.rollout(
                 m,
@@ -220,7 +222,9 @@ class ArmSimulator:
                 initial_warmstart=np.asarray(d.qacc_warmstart)[None, :].copy(),
             )
             states = states[0]
-            if not np.all(np.isfinite(states[-1])):
+            # MuJoCo resets a diverging simulation (and counts a warning) rather than
+            # returning NaN; either way the run is not what the servo did
+            if int(d.warning[bad].number) != bad_before or not np.all(np.isfinite(states)):
                 raise SimulationError(
                     f"simulation diverged between t={t[0]:.3f} s and {t[-1]:.3f} s; "
                     "lower the servo gains or check the desired trajectory"
