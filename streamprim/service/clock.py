@@ -80,6 +80,10 @@ class Pacer:
         """Start a new stream (its first chunk is due at once)."""
         self._origin = None
 
+    def start(self, t_device: float) -> None:
+        """Anchor the stream: device time ``t_device`` is now."""
+        self._origin = (t_device, self.clock.monotonic())
+
     async def wait_until(self, t_device: float) -> None:
         if self.speed is None:
             return

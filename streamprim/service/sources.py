@@ -93,9 +93,8 @@ class RecordingSource:
     ) -> None:
         if isinstance(recording, Path):
             description = description or str(recording)
+            # read_recording logs what it skipped (file, count)
             recording = read_recording(recording, skip_bad=skip_bad)
-            if recording.skipped:
-                log.warning("%s: skipped %d bad lines", description, recording.skipped)
         self.recording = recording
         self.pacer = pacer
         self.description = description or "<recording>"
@@ -105,6 +104,8 @@ class RecordingSource:
     async def chunks(self) -> AsyncIterator[StationChunk]:
         rec = self.recording
         self.pacer.reset()
+        if len(rec):
+            self.pacer.start(float(rec.t[0]))
         bounds = _chunk_bounds(rec.t, self.pacer.speed, self.stations)
         for a, b in itertools.pairwise(bounds):
             if b <= a:

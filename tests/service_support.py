@@ -1,0 +1,46 @@
+"""Shared by the service tests: a tiny corpus and a small model, made once per session."""
+
+from __future__ import annotations
+
+import functools
+import json
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from streamprim.messages import SegmentMessage
+
+ROOT = Path(__file__).parents[1]
+SCHEMA: dict[str, Any] = json.loads((ROOT / "docs" / "schema" / "segment.schema.json").read_text())
+WALL_FIELDS = ("published_at", "detected_at")
+
+
+@functools.cache
+def workdir() -> Path:
+    return Path(tempfile.mkdtemp(prefix="streamprim-service-tests-"))
+
+
+@functools.cache
+def corpus_paths() -> tuple[Path, ...]:
+    """Two synthetic recordings (one subject, two stimuli, ~10 s each, 4 stations)."""
+    from streamprim.corpus import generate
+
+    items = generate(workdir() / "corpus", subjects=1, stimuli=2, seed=3)
+    return tuple(sorted(p for it in items if (p := it.recording_path) is not None))
+
+
+@functools.cache
+def model_path() -> Path:
+    """A small model trained on the tiny corpus through the online path."""
+    from streamprim.primitives.training import load_inputs, train
+
+    res = train(load_inputs(corpus_paths()), components=4, clusters=2, tables=False)
+    return res.model.save(workdir() / "small.npz")
+
+
+def comparable(msg: SegmentMessage | dict[str, Any]) -> dict[str, Any]:
+    """A message without its wall-clock fields (and without ``source``)."""
+    d = msg.to_dict() if isinstance(msg, SegmentMessage) else dict(msg)
+    for k in (*WALL_FIELDS, "source"):
+        d.pop(k, None)
+    return d

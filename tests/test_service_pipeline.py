@@ -1,0 +1,246 @@
+"""The service pipeline: the same segments as batch classify, whatever the chunking; replay
+through a real broker; pacing on an injected clock; shutdown finishes and flushes."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jsonschema
+import pytest
+from conftest import Mosquitto
+from service_support import SCHEMA, comparable, corpus_paths, model_path
+
+from streamprim.messages import SegmentMessage
+from streamprim.primitives.classify import classify_recording
+from streamprim.primitives.model import PrimitiveModel
+from streamprim.publish.broker import BrokerSettings
+from streamprim.recordings import read_recording
+from streamprim.service.clock import ManualClock, Pacer
+from streamprim.service.config import resolve
+from streamprim.service.listeners import CollectListener, PublisherListener
+from streamprim.service.pipeline import TrackerPipeline, run_tracker
+from streamprim.service.sources import RecordingSource, StationChunk
+
+
+def _strip_rate(d: dict[str, object]) -> dict[str, object]:
+    # fs_hz: batch measures the rate over the whole recording, the stream over the frames
+    # seen so far; they agree to ~1e-12 Hz, not bit for bit
+    out = dict(d)
+    out.pop("fs_hz", None)
+    return out
+
+
+@pytest.mark.parametrize("chunk", [1, 13, 10**9])
+def test_pipeline_equals_batch_classify_for_any_chunking(chunk: int) -> None:
+    model = PrimitiveModel.load(model_path())
+    rec = read_recording(corpus_paths()[0])
+    batch = classify_recording(rec, model, tracker="arm1")
+    assert len(batch) >= 2
+    p = TrackerPipeline("arm1", model, stations=rec.stations)
+    got: list[SegmentMessage] = []
+    for a in range(0, len(rec), chunk):
+        b = a + chunk
+        got += p.push(StationChunk(rec.t[a:b], rec.station[a:b], rec.xyz[a:b])).segments
+    got += p.finish().segments
+    assert [_strip_rate(comparable(m)) for m in got] == [_strip_rate(comparable(m)) for m in batch]
+    assert [m.fs_hz for m in got] == pytest.approx([m.fs_hz for m in batch], rel=1e-9)
+    assert [m.seq for m in got] == list(range(len(batch)))
+    assert all(m.detected_at is not None for m in got)
+    assert p.counters.frames == len(rec) // rec.stations
+
+
+def test_speed_n_paces_on_the_injected_clock_and_max_never_sleeps() -> None:
+    model = PrimitiveModel.load(model_path())
+    rec = read_recording(corpus_paths()[0])
+    duration = float(rec.t[-1] - rec.t[0])
+
+    async def go(speed: float | None) -> tuple[ManualClock, int]:
+        clock = ManualClock()
+        src = RecordingSource(rec, Pacer(speed, clock))
+        col = CollectListener()
+        await run_tracker(src, TrackerPipeline("arm1", model), [col])
+        return clock, len(col.segments)
+
+    clock, n10 = asyncio.run(go(10.0))
+    assert sum(clock.sleeps) == pytest.approx(duration / 10, rel=1e-6)
+    assert max(clock.sleeps) < 0.02  # handed over in ~10 ms steps, not in one lump
+    clock, nmax = asyncio.run(go(None))
+    assert clock.sleeps == []
+    assert n10 == nmax >= 2
+
+
+def _replay_cli(
+    url: str, *extra: str, model: Path | None = None
+) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "streamprim",
+            "replay",
+            *extra,
+            "--model",
+            str(model or model_path()),
+            "--broker",
+            url,
+            "--tracker",
+            "rp",
+            "--speed",
+            "max",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+@pytest.mark.broker
+def test_replay_twice_through_mosquitto_gives_identical_messages(mosquitto: Mosquitto) -> None:
+    broker = BrokerSettings.from_url(mosquitto.url)
+    paths = [str(p) for p in corpus_paths()]
+
+    async def one_run() -> tuple[list[dict[str, object]], list[dict[str, object]]]:
+        from streamprim.publish.subscriber import SegmentEvent, Subscriber
+
+        sub = Subscriber(broker, tracker="rp", kinds=("segment",))
+        got: list[dict[str, object]] = []
+        arrived = asyncio.Event()
+
+        async def consume() -> None:
+            async for ev in sub.events():
+                if isinstance(ev, SegmentEvent):
+                    got.append(ev.message.to_dict())
+                    arrived.set()
+
+        task = asyncio.create_task(consume())
+        await asyncio.wait_for(sub.subscribed.wait(), 10)
+        res = await asyncio.to_thread(_replay_cli, mosquitto.url, *paths, "--json")
+        assert res.returncode == 0, res.stderr
+        printed = [json.loads(ln) for ln in res.stdout.splitlines()]
+        # the replay has exited, so the broker acknowledged every segment it printed
+        while len(got) < len(printed):
+            arrived.clear()
+            await asyncio.wait_for(arrived.wait(), 10)
+        task.cancel()
+        return got, printed
+
+    first, printed = asyncio.run(one_run())
+    second, _ = asyncio.run(one_run())
+    assert len(first) >= 3
+    for d in first + second:
+        jsonschema.validate(d, SCHEMA)
+        assert d["published_at"] is not None
+    assert [comparable(d) for d in first] == [comparable(d) for d in second]
+    assert [comparable(d) for d in first] == [comparable(d) for d in printed]
+    assert [d["seq"] for d in first] == list(range(len(first)))  # seq continues across files
+
+
+def test_replay_bad_input_is_a_clear_error_and_publishes_nothing(tmp_path: Path) -> None:
+    good = corpus_paths()[0]
+    lines = good.read_text().splitlines()
+    header = next(i for i, ln in enumerate(lines) if not ln.startswith("#"))
+    lines[header + 40] = lines[header + 40].replace(",", ",x", 1)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "streamprim",
+            "replay",
+            str(good),
+            str(bad),
+            "--model",
+            str(model_path()),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 1
+    assert f"{bad}, line {header + 41}" in res.stderr
+    assert res.stdout == ""  # read and checked before anything is sent
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "streamprim",
+            "replay",
+            str(bad),
+            "--skip-bad",
+            "--model",
+            str(model_path()),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 0, res.stderr
+    assert [json.loads(ln)["seq"] for ln in res.stdout.splitlines()][:1] == [0]
+    assert f"{bad}: skipped" in res.stderr
+
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a model")
+    res = subprocess.run(
+        [sys.executable, "-m", "streamprim", "replay", str(good), "--model", str(junk)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 1
+    assert str(junk) in res.stderr
+    assert "Traceback" not in res.stderr
+
+
+@pytest.mark.broker
+def test_stop_finishes_the_segment_in_progress_and_goes_offline(mosquitto: Mosquitto) -> None:
+    """The daemon's shutdown: stop reading, flush the open segment, deliver, offline."""
+    model = PrimitiveModel.load(model_path())
+    rec = read_recording(corpus_paths()[1])
+    cfg = resolve({"--broker": mosquitto.url}, {})
+
+    async def main() -> tuple[list[SegmentMessage], dict[str, object]]:
+        from streamprim.publish.subscriber import SegmentEvent, StatusEvent, Subscriber
+
+        stop = asyncio.Event()
+        pipeline = TrackerPipeline("arm1", model)
+
+        class StopAfterFirst(CollectListener):
+            def on_segment(self, msg: SegmentMessage) -> None:
+                super().on_segment(msg)
+                stop.set()  # like SIGTERM arriving right after the first segment
+
+        col = StopAfterFirst()
+        publ = PublisherListener(cfg.broker, cfg.publish, pipeline.counters)
+        sub = Subscriber(cfg.broker, tracker="arm1", kinds=("segment", "status"))
+        received: list[SegmentMessage] = []
+        status: dict[str, object] = {}
+        done = asyncio.Event()
+
+        async def consume() -> None:
+            async for ev in sub.events():
+                if isinstance(ev, SegmentEvent):
+                    received.append(ev.message)
+                elif isinstance(ev, StatusEvent) and ev.state == "offline":
+                    status.update(ev.status)
+                    done.set()
+
+        task = asyncio.create_task(consume())
+        await sub.subscribed.wait()
+        src = RecordingSource(rec, Pacer(1.0, ManualClock()))
+        await run_tracker(src, pipeline, [publ, col], stop)
+        await asyncio.wait_for(done.wait(), 10)
+        task.cancel()
+        return col.segments, status
+
+    sent, status = asyncio.run(main())
+    batch = classify_recording(rec, model, tracker="arm1")
+    assert 1 <= len(sent) < len(batch)  # stopped early
+    assert status["segments"] == len(sent)
+    assert status["queue_depth"] == 0
