@@ -7,7 +7,7 @@ also ``docs/corpus.md``):
 
 **Stimuli.** :data:`STIMULI` holds 20 distinct movements (reaches, raises, punches, waves,
 circles, figure-eights, ...). Each is a closed path in joint space: from its start pose
-through 2-12 via poses and back, 3-5 s at the nominal speed. The path turns at every via
+through 2-14 via poses and back, 3-5 s at the nominal speed. The path turns at every via
 pose rather than reversing on itself, so the arm never stops inside a repetition.
 
 **Kinematics.** A repetition is a chain of minimum-jerk strokes (Flash & Hogan 1985), one
