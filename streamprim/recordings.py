@@ -443,6 +443,7 @@ def parse_recording(text: str, *, source: str = "<string>", skip_bad: bool = Fal
         _declared_stations(metadata["stations"], path)
 
     problems: list[_Problem] = []
+    parse_problem: _Problem | None = None
     arr: FloatArray
     if not data:
         arr = np.zeros((0, len(columns)))
@@ -454,13 +455,19 @@ def parse_recording(text: str, *, source: str = "<string>", skip_bad: bool = Fal
         except ValueError:
             arr, lines, problems = _parse_slow(data, lines, columns, path, skip_bad)
             if problems and not skip_bad:
-                p = problems[0]
-                raise RecordingError(p.message, path=path, line=p.line, field=p.field) from None
+                # the slow pass stopped at the first unparsable line; the rows before it
+                # are still checked below, so the error reported is the first bad line
+                parse_problem = problems[0]
+                problems = []
 
     rec_problems, keep = _row_checks(arr, columns, lines, metadata)
     problems += rec_problems
-    if problems and not skip_bad:
-        p = min(problems, key=lambda q: q.line)
+    if not skip_bad and (problems or parse_problem is not None):
+        cands = problems + ([parse_problem] if parse_problem is not None else [])
+        p = min(cands, key=lambda q: q.line)
+        if not problems and parse_problem is not None:
+            fp = _frame_problem_before(arr[:, 1], lines, metadata)
+            p = fp if fp is not None else p
         raise RecordingError(p.message, path=path, line=p.line, field=p.field)
     n_parse_bad = len(data) - len(arr)
     arr, lines = arr[keep], lines[keep]
@@ -529,6 +536,24 @@ def parse_recording(text: str, *, source: str = "<string>", skip_bad: bool = Fal
         )
     object.__setattr__(rec, "skipped", skipped)
     return rec
+
+
+def _frame_problem_before(
+    station: FloatArray, lines: NDArray[np.intp], metadata: dict[str, str]
+) -> _Problem | None:
+    """An incomplete frame among the rows read before an unparsable line (the last group,
+    which that line may have cut short, does not count)."""
+    st = station.astype(np.int64)
+    s = _declared_stations(metadata["stations"], None) if "stations" in metadata else MAX_STATIONS
+    if "stations" not in metadata and st.size:
+        s = int(st.max())
+    g = group_stations(st, s)
+    bad = np.flatnonzero(~g.complete[:-1]) if g.starts.size else np.zeros(0, dtype=np.intp)
+    if not bad.size:
+        return None
+    r0, r1 = int(g.starts[bad[0]]), int(g.ends[bad[0]])
+    # every parsed row lies before ``line``: the slow pass stopped there
+    return _Problem(int(lines[r0]), "station", describe_group(st, r0, r1, s))
 
 
 def _row_checks(

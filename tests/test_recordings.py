@@ -394,3 +394,22 @@ def test_frames_of_a_hand_made_recording_report_missing_station() -> None:
     cut = Recording(t=rec.t[keep], station=rec.station[keep], xyz=rec.xyz[keep])
     with pytest.raises(RecordingError, match=r"row 4 .*station 3 missing"):
         cut.frames()
+
+
+@pytest.mark.parametrize(
+    ("early", "line", "field"),
+    [
+        ("0.02,1,nan,0,0", 4, "x"),  # NaN before an unparsable line
+        ("0.0,1,0,0,0", 4, "t"),  # time backwards before it
+        ("0.02,2,0,0,0", 4, "station"),  # station 2 twice: a frame with station 1 missing
+    ],
+)
+def test_the_first_bad_line_is_reported_whatever_its_kind(
+    tmp_path: Path, early: str, line: int, field: str
+) -> None:
+    text = (
+        "t,station,x,y,z\n0.0,1,0,0,0\n0.01,2,0,0,0\n" + early + "\n0.03,1,0,0,0\n0.04,2,oops,0,0\n"
+    )
+    with pytest.raises(RecordingError) as info:
+        read_recording(write(tmp_path, text))
+    assert (info.value.line, info.value.field) == (line, field)
