@@ -1,0 +1,683 @@
+"""The whole pipeline on this machine, with no hardware and no broker: watch it work.
+
+Starts, in one process:
+
+  1. a simulated FASTRAK on a pseudo-terminal, streaming movements of the synthetic
+     imitation corpus (four receivers on a right arm, 120 Hz cycle, as the device does);
+  2. an MQTT broker on a free local port: Mosquitto when `mosquitto` is on PATH, else an
+     embedded one (amqtt, in the `demo` extra);
+  3. the live daemon (`streamprim run`) reading the pseudo-terminal with the shipped model:
+     joint angles, filter, SEG-2, projection on the primitives, nearest cluster;
+  4. a subscriber (`streamprim listen`) that prints each classified segment as it arrives;
+  5. the MuJoCo humanoid (`streamprim mirror`) replaying each received segment on its arm,
+     rendered to a video.
+
+After --seconds (or Ctrl-C) it stops the tracker, lets the daemon finish the last segment
+and deliver everything, and prints a summary: segments (known / unknown), end-to-end
+latency (last byte of the record that closed a segment -> subscriber), reconstruction
+error, the simulated arm's tracking error, and where the video is. Everything it wrote is
+in --out: the video, segments.jsonl (what the subscriber received) and summary.json.
+
+  streamprim demo
+  streamprim demo --seconds 60 --out /tmp/demo
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from streamprim.messages import SegmentMessage
+    from streamprim.publish.broker import BrokerSettings
+
+HELP = "run everything on this machine (simulated tracker, broker, daemon, listener, arm)"
+ORDER = 0
+DEMO_TRACKER = "demo"
+DEFAULT_SECONDS = 30.0
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--seconds",
+        type=float,
+        default=DEFAULT_SECONDS,
+        metavar="N",
+        help=f"how long the simulated tracker streams, seconds (default {DEFAULT_SECONDS:g})",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("streamprim-demo"),
+        metavar="DIR",
+        help="where the video, segments.jsonl and summary.json go (default ./streamprim-demo)",
+    )
+    p.add_argument(
+        "--video",
+        choices=("mp4", "gif", "none"),
+        default=None,
+        help="video format (default mp4 when an encoder is installed, else gif)",
+    )
+    p.add_argument(
+        "--broker",
+        choices=("auto", "mosquitto", "embedded"),
+        default="auto",
+        help="auto: Mosquitto if on PATH, else the embedded amqtt broker (default auto)",
+    )
+    p.add_argument(
+        "--model",
+        default="default",
+        metavar="MODEL",
+        help="primitive model: a .npz file from `streamprim train`, or default (the shipped one)",
+    )
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="corpus seed (default 0)")
+
+
+# ---------------------------------------------------------------------------- the broker
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class DemoBroker:
+    """Where the demo's broker listens and what it is."""
+
+    settings: BrokerSettings
+    kind: str  # "mosquitto 2.0.11" / "embedded amqtt 0.12"
+
+
+@contextlib.asynccontextmanager
+async def demo_broker(workdir: Path, choice: str = "auto") -> AsyncIterator[DemoBroker]:
+    """A broker on a free loopback port for the demo's lifetime."""
+    from streamprim.errors import BrokerError
+    from streamprim.publish.broker import BrokerSettings
+
+    port = _free_port()
+    binary = _mosquitto_binary()
+    if choice == "mosquitto" and binary is None:
+        raise BrokerError("--broker mosquitto: no mosquitto binary on PATH")
+    if binary is not None and choice != "embedded":
+        proc, version = _start_mosquitto(binary, port, workdir)
+        try:
+            await _wait_listening(port, lambda: proc.poll() is not None, "mosquitto")
+            yield DemoBroker(
+                BrokerSettings.from_url(f"mqtt://127.0.0.1:{port}"),
+                version,
+            )
+        finally:
+            proc.terminate()
+            try:
+                await asyncio.to_thread(proc.wait, 5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        return
+    try:
+        import amqtt
+        from amqtt.broker import Broker
+    except ImportError as exc:
+        raise BrokerError(
+            "no MQTT broker: install Mosquitto (e.g. apt-get install mosquitto) or the "
+            f"embedded one with pip install 'streamprim[demo]' ({exc})"
+        ) from exc
+    # amqtt logs every connection at INFO; the demo's own output says what matters
+    for name in ("amqtt", "transitions"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    broker = Broker(
+        {
+            "listeners": {"default": {"type": "tcp", "bind": f"127.0.0.1:{port}"}},
+            "plugins": {
+                "amqtt.plugins.authentication.AnonymousAuthPlugin": {"allow_anonymous": True}
+            },
+        }
+    )
+    await broker.start()
+    try:
+        # amqtt speaks MQTT 3.1.1 only
+        yield DemoBroker(
+            BrokerSettings.from_url(f"mqtt://127.0.0.1:{port}", protocol="3.1.1"),
+            f"embedded amqtt {getattr(amqtt, '__version__', '')}".strip(),
+        )
+    finally:
+        await broker.shutdown()
+
+
+def _mosquitto_binary() -> str | None:
+    found = shutil.which("mosquitto")
+    if found is None and Path("/usr/sbin/mosquitto").exists():  # not on a user's PATH
+        found = "/usr/sbin/mosquitto"
+    return found
+
+
+def _start_mosquitto(binary: str, port: int, workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
+    conf = workdir / "mosquitto.conf"
+    conf.write_text(
+        f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
+        f"log_dest file {workdir / 'mosquitto.log'}\n"
+    )
+    head = subprocess.run([binary, "-h"], capture_output=True, text=True, check=False).stdout
+    version = head.split("\n", 1)[0].replace(" version ", " ").strip() or "mosquitto"
+    proc = subprocess.Popen(
+        [binary, "-c", str(conf)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,  # Ctrl-C is the demo's to handle, not the broker's
+    )
+    return proc, version
+
+
+async def _wait_listening(port: int, died: Callable[[], bool], what: str) -> None:
+    from streamprim.errors import BrokerError
+
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        if died():
+            raise BrokerError(f"{what} exited at start")
+        try:
+            _, writer = await asyncio.open_connection("127.0.0.1", port)
+            writer.close()
+            await writer.wait_closed()
+            return
+        except OSError:
+            await asyncio.sleep(0.02)
+    raise BrokerError(f"{what} did not listen on port {port} within 10 s")
+
+
+# ---------------------------------------------------------------------------- measuring
+
+
+def percentile(values: list[float], q: float) -> float:
+    """The q-th percentile (0..100) by linear interpolation; nan when empty."""
+    import numpy as np
+
+    return float(np.percentile(values, q)) if values else math.nan
+
+
+class LatencyProbe:
+    """A pipeline listener that notes when the record closing each segment arrived.
+
+    The pipeline calls ``on_samples(chunk)`` before it runs the chunk through the stages,
+    so when ``on_segment`` follows, the last chunk's ``arrived`` (``time.perf_counter()``
+    when its last record's last byte was read) is the arrival of the record that closed
+    the segment. The subscriber's ``received_mono`` is on the same clock.
+    """
+
+    def __init__(self) -> None:
+        self._arrived = math.nan
+        self.closed_at: dict[int, float] = {}
+
+    async def start(self, info: Any) -> None:
+        return None
+
+    def on_samples(self, chunk: Any) -> None:
+        self._arrived = float(chunk.arrived)
+
+    def on_angles(self, angles: Any) -> None:
+        return None
+
+    def on_segment(self, msg: SegmentMessage) -> None:
+        self.closed_at[msg.seq] = self._arrived
+
+    def on_fault(self, what: str) -> None:
+        return None
+
+    async def stop(self) -> None:
+        # segments closed by the end of the stream have no closing record
+        return None
+
+
+@dataclass
+class Received:
+    message: SegmentMessage
+    latency_ms: float | None
+
+
+@dataclass
+class DemoResult:
+    seconds: float
+    broker: str
+    port: str
+    model: str
+    received: list[Received] = field(default_factory=list)
+    published: int = 0
+    frames: int = 0
+    serial_faults: int = 0
+    tracking: dict[str, Any] | None = None
+    video: Path | None = None
+    video_note: str = ""
+    interrupted: bool = False
+
+    def summary(self) -> dict[str, Any]:
+        msgs = [r.message for r in self.received]
+        lat = [r.latency_ms for r in self.received if r.latency_ms is not None]
+        rms = sorted(m.reconstruction_rms_deg for m in msgs)
+        return {
+            "schema": "streamprim.demo/1",
+            "seconds": self.seconds,
+            "interrupted": self.interrupted,
+            "broker": self.broker,
+            "tracker_port": self.port,
+            "model": self.model,
+            "frames": self.frames,
+            "serial_faults": self.serial_faults,
+            "segments": len(msgs),
+            "segments_published": self.published,
+            "known": sum(1 for m in msgs if m.known),
+            "unknown": sum(1 for m in msgs if not m.known),
+            "clusters": len({m.cluster for m in msgs}),
+            "latency_ms": {
+                "p50": percentile(lat, 50),
+                "p99": percentile(lat, 99),
+                "max": max(lat) if lat else math.nan,
+                "samples": len(lat),
+            },
+            "reconstruction_rms_deg": {
+                "median": percentile(rms, 50),
+                "mean": sum(rms) / len(rms) if rms else math.nan,
+            },
+            "tracking": self.tracking,
+            "video": None if self.video is None else str(self.video),
+            "video_note": self.video_note,
+        }
+
+
+# ---------------------------------------------------------------------------- the parts
+
+VIDEO_FPS = 10.0
+VIDEO_SIZE = (360, 480)  # (height, width) pixels: software OpenGL renders ~10 of these a second
+
+
+def _video_path(out: Path, choice: str | None) -> tuple[Path | None, str]:
+    """The video file to write, or None and why not (missing renderer or encoder)."""
+    if choice == "none":
+        return None, "no video (--video none)"
+    from streamprim.sim.render import ensure_headless_gl
+
+    ensure_headless_gl()
+    try:
+        import mujoco  # noqa: F401
+    except ImportError as exc:  # pragma: no cover - mujoco is a dependency
+        return None, f"no video: MuJoCo cannot be imported ({exc})"
+    from importlib.util import find_spec
+
+    has_mp4 = find_spec("imageio") is not None and find_spec("imageio_ffmpeg") is not None
+    kind = choice or ("mp4" if has_mp4 else "gif")
+    if kind == "mp4" and not has_mp4:
+        return None, (
+            "no video: MP4 needs imageio and imageio-ffmpeg (pip install 'streamprim[demo]'); "
+            "--video gif needs only Pillow"
+        )
+    if kind == "gif" and find_spec("PIL") is None:
+        return None, "no video: GIF needs Pillow (pip install 'streamprim[demo]')"
+    return out / f"demo.{kind}", ""
+
+
+class Console:
+    """What the demo prints: a line per event, a table row per segment (flushed at once)."""
+
+    def __init__(self, stream: IO[str] | None = None) -> None:
+        self.out = stream if stream is not None else sys.stdout
+        self._header = False
+
+    def say(self, text: str = "") -> None:
+        self.out.write(text + "\n")
+        self.out.flush()
+
+    def segment(self, msg: SegmentMessage, latency_ms: float | None) -> None:
+        from streamprim.service.listeners import TABLE_HEADER, format_row
+
+        if not self._header:
+            self.say(f"{TABLE_HEADER} {'latency_ms':>10}")
+            self._header = True
+        lat = f"{latency_ms:>10.1f}" if latency_ms is not None else f"{'-':>10}"
+        self.say(f"{format_row(msg)} {lat}")
+
+
+async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
+    from streamprim.publish.publisher import PublisherSettings
+    from streamprim.publish.subscriber import SegmentEvent, StatusEvent, Subscriber
+    from streamprim.service.daemon import TrackerJob, serve, stop_on_signals
+    from streamprim.service.listeners import PublisherListener
+    from streamprim.service.pipeline import Listener, TrackerPipeline, load_model
+
+    out: Path = args.out
+    seconds = float(args.seconds)
+    video, video_note = _video_path(out, args.video)
+    stop = asyncio.Event()
+    with contextlib.ExitStack() as stack:
+        work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="streamprim-demo-")))
+        stack.enter_context(stop_on_signals(stop))
+        async with contextlib.AsyncExitStack() as astack:
+            broker = await astack.enter_async_context(demo_broker(work, args.broker))
+            model = load_model(args.model)
+            tracker = await astack.enter_async_context(
+                simulated_tracker(work, seconds=seconds, seed=args.seed)
+            )
+            result = DemoResult(seconds, broker.kind, tracker.port, model.model_id)
+            console.say("streamprim demo: the whole pipeline on this machine, no hardware.")
+            console.say(f"  tracker   {tracker.description}")
+            console.say(f"  broker    {broker.kind} at {broker.settings.url}")
+            console.say(
+                f"  model     {model.model_id} ({'the shipped default, ' if args.model == 'default' else ''}"
+                f"f = {model.n_components_} "
+                f"eigenmovements, k = {model.n_clusters_} primitives)"
+            )
+            console.say(f"  video     {video if video is not None else video_note}")
+            console.say(
+                f"Streaming {seconds:g} s of corpus movements; each segment appears when the "
+                "subscriber receives it (Ctrl-C ends early).\n"
+            )
+
+            # -- the subscriber: prints every segment as it arrives
+            probe = LatencyProbe()
+            seen: dict[int, Received] = {}
+            sub = Subscriber(broker.settings, tracker=DEMO_TRACKER, kinds=("segment", "status"))
+            segments_file = (out / "segments.jsonl").open("w", encoding="utf-8")
+            stack.callback(segments_file.close)
+
+            async def listen() -> None:
+                async for ev in sub.events():
+                    if isinstance(ev, SegmentEvent):
+                        msg = ev.message
+                        closed = probe.closed_at.get(msg.seq)
+                        lat = (
+                            (ev.received_mono - closed) * 1e3
+                            if closed is not None and math.isfinite(closed)
+                            else None
+                        )
+                        seen[msg.seq] = Received(msg, lat)
+                        segments_file.write(msg.to_json() + "\n")
+                        segments_file.flush()
+                        console.segment(msg, lat)
+                    elif isinstance(ev, StatusEvent) and not ev.retained:
+                        log.debug("status: %s", ev.status)
+
+            listener_task = asyncio.create_task(listen(), name="demo-listener")
+            await _wait_for(sub.subscribed.wait(), 10, "the demo subscriber to subscribe")
+
+            # -- the mirror: the humanoid plays each received segment
+            mirror = await astack.enter_async_context(demo_mirror(broker.settings, model, video))
+
+            # -- the daemon on the simulated tracker's port
+            source = tracker.open_source()
+            pipeline = TrackerPipeline(
+                DEMO_TRACKER,
+                model,
+                stations=source.stations,
+                orientation_kind=source.orientation_kind,
+                source=source.description,
+            )
+            publisher = PublisherListener(
+                broker.settings,
+                PublisherSettings(flush_timeout_s=5.0, status_interval_s=2.0),
+                pipeline.counters,
+                require_connection=True,
+            )
+            listeners: list[Listener] = [publisher, probe]  # type: ignore[list-item]
+
+            elapsed = asyncio.Event()
+
+            async def timer() -> None:
+                await asyncio.sleep(seconds)
+                elapsed.set()
+                stop.set()
+
+            timer_task = asyncio.create_task(timer())
+            try:
+                await serve([TrackerJob(source, pipeline, listeners)], stop)
+            finally:
+                timer_task.cancel()
+            # stopped by Ctrl-C (or SIGTERM), not by the clock nor by the end of the motion
+            result.interrupted = stop.is_set() and not elapsed.is_set()
+            result.frames = pipeline.counters.frames
+            result.serial_faults = pipeline.counters.serial_faults
+            result.published = pipeline.counters.segments
+
+            # -- everything published is delivered: wait for the subscriber and the arm
+            def all_received() -> bool:
+                return len(seen) >= result.published
+
+            await _wait_until(all_received, 10.0)
+            listener_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await listener_task
+            result.received = [seen[k] for k in sorted(seen)]
+            if result.received:
+                console.say("")
+            console.say("Finishing: the arm plays the last segments, the video is written ...")
+            await mirror.finish(len(result.received))
+            result.tracking = mirror.tracking()
+            result.video = mirror.video
+            result.video_note = video_note or mirror.note
+    return result
+
+
+async def _wait_for(aw: Any, within_s: float, what: str) -> None:
+    from streamprim.errors import StreamprimError
+
+    try:
+        await asyncio.wait_for(aw, within_s)
+    except TimeoutError:
+        raise StreamprimError(f"demo: timed out after {within_s:g} s waiting for {what}") from None
+
+
+async def _wait_until(cond: Callable[[], bool], within_s: float) -> bool:
+    deadline = time.monotonic() + within_s
+    while not cond():
+        if time.monotonic() > deadline:
+            return False
+        await asyncio.sleep(0.02)
+    return True
+
+
+# ---------------------------------------------------------------------------- the mirror
+
+
+class DemoMirror:
+    """The humanoid mirror (streamprim.sim.mirror.run_mirror) as a task of the demo."""
+
+    def __init__(self, broker: BrokerSettings, model: Any, video: Path | None) -> None:
+        self.broker = broker
+        self.model = model
+        self.video = video
+        self.note = ""
+        self.parts: list[Any] = []
+        self.player: Any = None
+        self.ready = asyncio.Event()
+        self.task: asyncio.Task[Any] | None = None
+
+    async def start(self) -> None:
+        from streamprim.errors import SimulationError
+        from streamprim.sim.mirror import FrameWorker, MirrorOutputs, MirrorSettings, run_mirror
+
+        parts = self.parts
+
+        class Outputs(MirrorOutputs):
+            def feed(self, ex: Any) -> None:
+                if len(ex):
+                    parts.append(ex)
+                super().feed(ex)
+
+        def make_outputs(sim: Any) -> MirrorOutputs:
+            outputs = Outputs(fps=VIDEO_FPS)
+            if self.video is not None:
+                try:
+                    outputs.frames = FrameWorker(
+                        sim.humanoid, self.video, fps=VIDEO_FPS, size=VIDEO_SIZE, camera="right_arm"
+                    )
+                except SimulationError as exc:
+                    self.note = f"no video: {exc}"
+                    self.video = None
+            return outputs
+
+        def on_ready(player: Any) -> None:
+            self.player = player
+            self.ready.set()
+
+        self.task = asyncio.create_task(
+            run_mirror(
+                self.broker,
+                MirrorSettings(tracker=DEMO_TRACKER),
+                model=self.model,
+                model_candidates=[],
+                make_outputs=make_outputs,
+                on_ready=on_ready,
+            ),
+            name="demo-mirror",
+        )
+        ready = asyncio.ensure_future(self.ready.wait())
+        done, _ = await asyncio.wait({ready, self.task}, timeout=30, return_when="FIRST_COMPLETED")
+        if self.task in done:
+            ready.cancel()
+            self.task.result()  # raises what stopped it
+        if not self.ready.is_set():
+            ready.cancel()
+            raise SimulationError("the mirror did not start within 30 s")
+
+    async def finish(self, segments: int, within_s: float = 20.0) -> None:
+        """Let the arm play ``segments`` segments to their end, then stop and close the video."""
+        p = self.player
+
+        def played() -> bool:
+            return bool(p.counters.played >= segments and p.now >= p.busy_until)
+
+        if p is not None:
+            await _wait_until(played, within_s)
+        await self.stop()
+
+    async def stop(self) -> None:
+        if self.task is not None and not self.task.done():
+            self.task.cancel()
+            # closing the video writer joins its thread: rendering may still be catching up
+            with contextlib.suppress(asyncio.CancelledError):
+                await self.task
+        if self.task is not None and self.task.done() and not self.task.cancelled():
+            self.task.result()
+
+    def tracking(self) -> dict[str, Any] | None:
+        from streamprim.sim.simulator import Execution
+
+        if not self.parts:
+            return None
+        ex = Execution.concatenate(self.parts)
+        inside = ex.tracking(in_segments_only=True)
+        if inside.samples == 0:
+            return None
+        return inside.to_dict()
+
+
+@contextlib.asynccontextmanager
+async def demo_mirror(
+    broker: BrokerSettings, model: Any, video: Path | None
+) -> AsyncIterator[DemoMirror]:
+    m = DemoMirror(broker, model, video)
+    await m.start()
+    try:
+        yield m
+    finally:
+        await m.stop()
+
+
+# ---------------------------------------------------------------------------- the tracker
+
+
+@dataclass
+class SimulatedTracker:
+    port: str
+    description: str
+    open_source: Callable[[], Any]
+
+
+@contextlib.asynccontextmanager
+async def simulated_tracker(
+    work: Path, *, seconds: float, seed: int
+) -> AsyncIterator[SimulatedTracker]:
+    # development stand-in until the pty emulator lands: a corpus item paced in real time
+    from streamprim.corpus import generate_item
+    from streamprim.service.clock import Pacer
+    from streamprim.service.sources import RecordingSource
+
+    item = generate_item(1, 1, seed=seed)
+    yield SimulatedTracker(
+        "recording",
+        f"corpus item {item.name}",
+        lambda: RecordingSource(item.recording, Pacer(1.0), description=item.name),
+    )
+
+
+# ---------------------------------------------------------------------------- the command
+
+
+def _fmt(v: float, unit: str, digits: int = 1) -> str:
+    return f"{v:.{digits}f} {unit}" if v is not None and math.isfinite(v) else "n/a"
+
+
+def print_summary(console: Console, s: dict[str, Any]) -> None:
+    lat = s["latency_ms"]
+    console.say("")
+    console.say("Summary" + (" (interrupted)" if s["interrupted"] else ""))
+    console.say(
+        f"  segments        {s['segments']} received of {s['segments_published']} published "
+        f"({s['known']} known, {s['unknown']} unknown; {s['clusters']} distinct primitives)"
+    )
+    console.say(
+        f"  latency         p50 {_fmt(lat['p50'], 'ms')}, p99 {_fmt(lat['p99'], 'ms')} "
+        f"(last byte of the record that closed a segment -> subscriber; "
+        f"{lat['samples']} segments)"
+    )
+    rec = s["reconstruction_rms_deg"]
+    console.say(
+        f"  reconstruction  median {_fmt(rec['median'], 'deg')} RMS "
+        "(each segment vs its nearest primitive, stretched to its duration)"
+    )
+    tr = s["tracking"]
+    console.say(
+        "  tracking        "
+        + (
+            f"{_fmt(tr['rms_overall_deg'], 'deg', 2)} RMS "
+            "(simulated arm vs the primitives it was asked to play, PD servos)"
+            if tr
+            else "n/a (no segment was played)"
+        )
+    )
+    console.say(f"  stream          {s['frames']} frames, {s['serial_faults']} serial faults")
+    console.say(f"  video           {s['video'] or s['video_note']}")
+    console.say(f"  files           {s['out']}/segments.jsonl, {s['out']}/summary.json")
+
+
+def run(args: argparse.Namespace) -> int:
+    from streamprim.errors import ConfigError
+
+    if not (math.isfinite(args.seconds) and args.seconds > 0):
+        raise ConfigError(f"--seconds: expected a positive number, got {args.seconds}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    if not args.verbose:
+        # the parts log what they connect to at INFO; the demo prints its own account
+        logging.getLogger().setLevel(logging.WARNING)
+    console = Console()
+    result = asyncio.run(_run_demo(args, console))
+    summary = result.summary()
+    summary["out"] = str(args.out)
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
+    print_summary(console, summary)
+    return 0
