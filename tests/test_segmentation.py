@@ -128,6 +128,19 @@ def test_seg2_drops_bursts_shorter_than_the_minimum() -> None:
     assert segs[0].length >= 9
 
 
+def test_seg2_drops_noise_bursts_that_move_too_little() -> None:
+    # a 0.6 s circular wobble of 3 deg in two DOFs during a rest: fast enough (z stays high)
+    # and long enough, but it goes nowhere
+    _, x, _ = strokes([(1.0, 1.0, (40.0, 0.0, 0.0, 30.0))], tail_s=3.0)
+    k = np.arange(19)
+    x[80 + k, 1] += 1.5 * (1 - np.cos(2 * np.pi * k / 6))
+    x[80 + k, 2] += 1.5 * np.sin(2 * np.pi * k / 6)
+    loose = seg2(x, FS, Seg2Params(threshold=100.0, min_amplitude_deg=0.0))
+    strict = seg2(x, FS, Seg2Params(threshold=100.0, min_amplitude_deg=10.0))
+    assert len(loose) == 2
+    assert strict == loose[:1]
+
+
 def test_seg2_cuts_long_movement_at_its_slowest_samples() -> None:
     # A continuous circle-like movement never rests: SEG-2 must bound the segments.
     t = np.arange(int(12 * FS)) / FS
@@ -213,6 +226,17 @@ def test_automatic_threshold_separates_rest_from_movement() -> None:
     thr = auto_seg2_threshold(recs, FS)
     counts = [len(seg2(r, FS, thr)) for r in recs]
     assert sum(abs(c - r) for c, r in zip(counts, reps, strict=True)) <= 1
+
+
+def test_automatic_threshold_never_drops_below_a_fraction_of_movement() -> None:
+    # noise-free: the rest noise floor is 0, so the threshold is 1 % of the movement level
+    _, x, _ = strokes(REACH)
+    thr = auto_seg2_threshold([x], FS)
+    z = z_signal(x, FS)
+    assert 0.005 * np.median(z[z > 1.0]) < thr < 0.02 * np.median(z[z > 1.0])
+    assert len(seg2(x, FS, thr)) == len(REACH)
+    with pytest.raises(SegmentationError, match="movement"):
+        auto_seg2_threshold([np.zeros((50, 4))], FS)
 
 
 def test_calibration_rejects_mismatched_counts() -> None:

@@ -64,7 +64,7 @@ def batch_tuples(x: np.ndarray, params: Seg2Params) -> list[tuple[int, int, int]
     return [(s.start, s.end, c) for s, c in seg2_closing(x, FS, params)]
 
 
-PARAMS = Seg2Params(threshold=300.0, min_duration_s=0.2, max_duration_s=2.5)
+PARAMS = Seg2Params(threshold=300.0, min_duration_s=0.2, max_duration_s=2.0, min_amplitude_deg=5.0)
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +79,7 @@ def test_stream_equals_batch_for_every_chunk_size(
 ) -> None:
     t, x = stream
     expected = batch_tuples(x, PARAMS)
-    assert len(expected) > 30
+    assert len(expected) > 20
     assert any(c > e for _, e, c in expected)  # some were cut at max_duration
     got = run_stream(IncrementalSeg2(PARAMS, FS), t, x, chunk)
     assert as_tuples(got) == expected
@@ -97,13 +97,20 @@ def test_stream_equals_batch_for_every_chunk_size(
     threshold=st.floats(20.0, 3000.0),
     min_s=st.floats(0.1, 0.6),
     span_s=st.floats(0.2, 3.0),
+    amplitude=st.floats(0.0, 40.0),
 )
 def test_stream_equals_batch_on_generated_signals(
-    seed: int, n: int, cuts: list[int], threshold: float, min_s: float, span_s: float
+    seed: int,
+    n: int,
+    cuts: list[int],
+    threshold: float,
+    min_s: float,
+    span_s: float,
+    amplitude: float,
 ) -> None:
     x = causal(stroke_stream(seed, n=n, noise_deg=0.5))
     t = np.arange(n) / FS
-    params = Seg2Params(threshold, min_s, min_s + span_s)
+    params = Seg2Params(threshold, min_s, min_s + span_s, amplitude)
     got = run_stream(IncrementalSeg2(params, FS), t, x, cuts)
     assert as_tuples(got) == batch_tuples(x, params)
 

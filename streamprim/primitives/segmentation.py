@@ -42,7 +42,9 @@ SEG-2 (sum of squared angular velocities):
    ``[s, c)``, and continues from ``c``. This bounds the memory of the live detector and the
    delay of every segment;
 4. segments shorter than ``min_samples`` are dropped (they cannot be resampled to 100
-   points meaningfully, and they are mostly noise bursts);
+   points meaningfully), and so are segments in which no DOF moves by at least
+   ``min_amplitude_deg`` (max - min of its angle): bursts of measurement noise during a
+   rest. Both checks need only the segment's own samples, so they cost no latency;
 5. a run still moving at the end of the signal is a segment ending at ``n`` (the live
    detector's ``flush()`` gives the same).
 
@@ -57,6 +59,7 @@ recording yields about as many segments as its stimulus has repetitions).
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Sequence
@@ -118,20 +121,34 @@ class Seg2Params:
 
     Attributes:
         threshold: z threshold in (deg/s)^2; a sample is moving when z > threshold.
-            The default (see docs/segmentation.md) is calibrated on the synthetic corpus.
+            The default suits IK angles of a FASTRAK at 30 Hz after the causal filter
+            (tuned on the synthetic corpus, docs/segmentation.md).
         min_duration_s: shortest segment kept, seconds (at least 4 samples always).
         max_duration_s: longest segment, seconds; longer movement is cut at its slowest
             sample. Also bounds the live detector's memory and delay.
+        min_amplitude_deg: a segment is kept only if at least one DOF moves by this much
+            within it (max - min of its angle), degrees; 0 keeps all. It rejects bursts of
+            measurement noise during rests, at no cost in latency.
     """
 
-    threshold: float = 300.0
-    min_duration_s: float = 0.2
-    max_duration_s: float = 4.0
+    threshold: float = 80.0
+    min_duration_s: float = 0.3
+    max_duration_s: float = 8.0
+    min_amplitude_deg: float = 10.0
 
     def __post_init__(self) -> None:
         _check_positive("Seg2Params.threshold", self.threshold, "(deg/s)^2")
         _check_positive("Seg2Params.min_duration_s", self.min_duration_s, "seconds")
         _check_positive("Seg2Params.max_duration_s", self.max_duration_s, "seconds")
+        a = self.min_amplitude_deg
+        if not (isinstance(a, int | float) and math.isfinite(a) and a >= 0):
+            raise SegmentationError(
+                f"Seg2Params.min_amplitude_deg must be a finite number of degrees >= 0, got {a!r}"
+            )
+
+    def with_threshold(self, threshold: float) -> Seg2Params:
+        """The same parameters with another threshold, (deg/s)^2."""
+        return dataclasses.replace(self, threshold=float(threshold))
 
     def samples(self, fs: float) -> tuple[int, int]:
         """``(min_samples, max_samples)`` at ``fs`` Hz.
@@ -280,11 +297,19 @@ def seg2_closing(
     """
     arr = _as_angles(angles, "seg2")
     fs = _check_fs(fs)
-    return seg2_from_z(z_signal(arr, fs), fs, _resolve_seg2(params))
+    return seg2_from_z(z_signal(arr, fs), arr, fs, _resolve_seg2(params))
 
 
-def seg2_from_z(z: npt.ArrayLike, fs: float, params: Seg2Params) -> list[tuple[Segment, int]]:
-    """SEG-2 on a precomputed z ``(n,)`` (deg/s)^2: ``(segment, closed_at)`` pairs."""
+def amplitude_deg(angles: FloatArray) -> float:
+    """Largest range (max - min) of one DOF's angle over the samples, degrees."""
+    return float(np.max(angles.max(axis=0) - angles.min(axis=0)))
+
+
+def seg2_from_z(
+    z: npt.ArrayLike, angles: FloatArray, fs: float, params: Seg2Params
+) -> list[tuple[Segment, int]]:
+    """SEG-2 on a precomputed z ``(n,)`` (deg/s)^2 of ``angles`` ``(n, c)``:
+    ``(segment, closed_at)`` pairs."""
     zz = np.asarray(z, dtype=np.float64)
     min_len, max_len = params.samples(fs)
     n = zz.shape[0]
@@ -298,7 +323,7 @@ def seg2_from_z(z: npt.ArrayLike, fs: float, params: Seg2Params) -> list[tuple[S
     result: list[tuple[Segment, int]] = []
     for a, b in zip(edges[0::2].tolist(), edges[1::2].tolist(), strict=True):
         for s, e, c in split_long(zz, a - 1, b, min_len, max_len):
-            if e - s >= min_len:
+            if e - s >= min_len and amplitude_deg(angles[s:e]) >= params.min_amplitude_deg:
                 result.append((Segment(s, e), c))
     return result
 
@@ -439,28 +464,48 @@ def otsu_threshold(values: npt.ArrayLike, bins: int = 256) -> float:
 
 
 def auto_seg2_threshold(
-    recordings_angles: Sequence[npt.ArrayLike], fs: float = DEFAULT_FS, *, floor: float = 1.0
+    recordings_angles: Sequence[npt.ArrayLike],
+    fs: float = DEFAULT_FS,
+    *,
+    noise_factor: float = 1.0,
+    relative_floor: float = 0.01,
 ) -> float:
-    """A SEG-2 threshold without ground truth: Otsu's threshold on log10 z.
+    """A SEG-2 threshold without ground truth, from the distribution of z.
 
-    z of a recording with movement and rests is bimodal on a log scale (rests: the noise
-    floor, a few (deg/s)^2; strokes: 10^3 to 10^5). Otsu's method splits the two modes. z
-    values below ``floor`` (deg/s)^2 (exact rests) are clipped to it so they do not stretch
-    the histogram.
+    1. z of all samples of all recordings is split in two classes by Otsu's threshold on
+       ``log10(max(z, 1))``: on a log scale z is bimodal, rests (measurement noise) below,
+       movement above.
+    2. The noise floor is the median z of the lower class, the movement level the median
+       of the upper one.
+    3. threshold = max(``noise_factor`` x noise floor, ``relative_floor`` x movement level):
+       at the rest noise level (bursts of noise above it are short and small, and SEG-2's
+       ``min_amplitude_deg`` and ``min_duration_s`` reject them), but never below 1 % of
+       the movement level (noise-free signals).
 
     Args:
         recordings_angles: filtered ``(n, 4)`` degree arrays, one per recording.
         fs: sampling rate, Hz.
-        floor: lower clip of z before the logarithm, (deg/s)^2.
+        noise_factor: multiple of the noise floor.
+        relative_floor: fraction of the movement level below which the threshold never goes.
 
     Returns:
         The threshold, (deg/s)^2.
     """
     zs = [z_signal(a, fs)[1:] for a in recordings_angles]
-    if not zs or sum(z.size for z in zs) < 2:
-        raise SegmentationError("auto_seg2_threshold: needs at least one recording of 3+ samples")
-    logz = np.log10(np.maximum(np.concatenate(zs), floor))
-    return float(10.0 ** otsu_threshold(logz))
+    z = np.concatenate(zs) if zs else np.zeros(0)
+    if z.size < 2 or float(z.max()) <= 0.0:
+        raise SegmentationError(
+            "auto_seg2_threshold: needs recordings with movement (at least 3 samples and a "
+            "non-zero velocity)"
+        )
+    logz = np.log10(np.maximum(z, 1.0))
+    if float(logz.min()) == float(logz.max()):
+        return float(relative_floor * float(np.median(z)))
+    split = 10.0 ** otsu_threshold(logz)
+    rest, moving = z[z < split], z[z >= split]
+    noise = float(np.median(rest)) if rest.size else 0.0
+    level = float(np.median(moving)) if moving.size else float(np.median(z))
+    return max(noise_factor * noise, relative_floor * level, 1e-9)
 
 
 def count_segments(
@@ -470,9 +515,9 @@ def count_segments(
     params: Seg2Params | None = None,
 ) -> list[int]:
     """Number of SEG-2 segments of each recording at the given threshold."""
-    base = Seg2Params() if params is None else params
-    p = Seg2Params(threshold, base.min_duration_s, base.max_duration_s)
-    return [len(seg2_from_z(z_signal(a, fs), fs, p)) for a in recordings_angles]
+    p = (Seg2Params() if params is None else params).with_threshold(threshold)
+    arrays = [_as_angles(a, "count_segments") for a in recordings_angles]
+    return [len(seg2_from_z(z_signal(a, fs), a, fs, p)) for a in arrays]
 
 
 def calibrate_seg2_threshold(
@@ -516,19 +561,13 @@ def calibrate_seg2_threshold(
         raise SegmentationError("calibrate_seg2_threshold: candidates must be positive and finite")
     grid = np.sort(grid)
     base = Seg2Params() if params is None else params
-    zs = [z_signal(_as_angles(a, "calibrate_seg2_threshold"), fs) for a in recordings_angles]
+    arrays = [_as_angles(a, "calibrate_seg2_threshold") for a in recordings_angles]
+    zs = [z_signal(a, fs) for a in arrays]
     scores = np.array(
         [
             sum(
-                abs(
-                    len(
-                        seg2_from_z(
-                            z, fs, Seg2Params(float(g), base.min_duration_s, base.max_duration_s)
-                        )
-                    )
-                    - int(r)
-                )
-                for z, r in zip(zs, reps.tolist(), strict=True)
+                abs(len(seg2_from_z(z, a, fs, base.with_threshold(float(g)))) - int(r))
+                for z, a, r in zip(zs, arrays, reps.tolist(), strict=True)
             )
             for g in grid
         ]
@@ -542,6 +581,7 @@ __all__ = [
     "Seg1Params",
     "Seg2Params",
     "Segment",
+    "amplitude_deg",
     "auto_seg2_threshold",
     "calibrate_seg2_threshold",
     "count_segments",

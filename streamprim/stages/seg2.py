@@ -11,7 +11,7 @@ as soon as its end is certain:
 * :meth:`IncrementalSeg2.flush` emits a segment still open at the end of the stream.
 
 Memory is bounded: only the open segment is kept, at most ``max_samples + 1`` samples
-(``max_duration_s * fs + 1``; 121 samples of 4 angles at the defaults).
+(``max_duration_s * fs + 1``; 241 samples of 4 angles at the defaults).
 
 On the same causally filtered signal, the segments pushed out (plus those of ``flush()``)
 equal batch ``seg2_closing(angles, fs, params)``, segment for segment and ``closed_at`` for
@@ -32,6 +32,7 @@ from streamprim.primitives.segmentation import (
     DEFAULT_FS,
     Seg2Params,
     Segment,
+    amplitude_deg,
     velocity_from_difference,
     z_from_velocity,
 )
@@ -284,7 +285,10 @@ class IncrementalSeg2:
     def _emit(
         self, length: int, closed_at: int, reason: CloseReason, out: list[ClosedSegment]
     ) -> None:
-        if length >= self.min_samples:
+        if (
+            length >= self.min_samples
+            and amplitude_deg(self._bx[:length]) >= self.params.min_amplitude_deg
+        ):
             out.append(
                 ClosedSegment(
                     start=self._start,
