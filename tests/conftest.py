@@ -14,6 +14,11 @@ from pathlib import Path
 
 import pytest
 
+# MuJoCo picks its OpenGL back end when first imported (by whichever test comes first):
+# without a display, render headless with EGL, as CI does.
+if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 REAL_CAPTURE = SHARED / "data" / "fastrak" / "capture-2013-09-28.raw"
 
