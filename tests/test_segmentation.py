@@ -328,3 +328,53 @@ def test_combine_pools_counts() -> None:
     assert isinstance(c, BoundaryScores)
     assert (c.matched, c.predicted, c.true) == (2, 4, 4)
     assert c.f1 == pytest.approx(0.5)
+
+
+# -- on the corpus's true joint angles ----------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def corpus_truth() -> list[tuple[int, np.ndarray, np.ndarray, list[tuple[float, float]]]]:
+    from streamprim.corpus import generate_item
+
+    items = [generate_item(s, m) for s, m in [(1, 2), (3, 7), (6, 11), (8, 16), (11, 20)]]
+    return [(it.repetitions, it.truth_t, it.truth_angles, it.boundaries) for it in items]
+
+
+def test_seg2_gives_one_segment_per_repetition_on_the_corpus(
+    corpus_truth: list[tuple[int, np.ndarray, np.ndarray, list[tuple[float, float]]]],
+) -> None:
+    from streamprim.primitives.filtering import butterworth_sos, group_delay_s
+
+    delay = float(group_delay_s(butterworth_sos(), [0.05], FS)[0])
+    scores = []
+    for reps, t, x, truth in corpus_truth:
+        segs = seg2(causal(x), FS)
+        assert len(segs) == reps
+        scores.append(boundary_scores(segment_times(segs, t), truth, 0.15, offset_s=delay))
+    pooled = combine(scores)
+    assert pooled.f1 >= 0.8
+    assert abs(pooled.mean_signed_error_s) < 0.05  # late by the filter's delay, no more
+
+
+def test_paper_calibration_on_the_corpus_matches_repetition_counts(
+    corpus_truth: list[tuple[int, np.ndarray, np.ndarray, list[tuple[float, float]]]],
+) -> None:
+    angles = [causal(x) for _, _, x, _ in corpus_truth]
+    reps = [r for r, _, _, _ in corpus_truth]
+    thr = calibrate_seg2_threshold(angles, reps, FS)
+    assert [len(seg2(a, FS, thr)) for a in angles] == reps
+
+
+def test_seg1_finds_the_repetitions_boundaries_among_its_finer_cuts(
+    corpus_truth: list[tuple[int, np.ndarray, np.ndarray, list[tuple[float, float]]]],
+) -> None:
+    # SEG-1 cuts at coinciding reversals inside a repetition too (finer than repetitions),
+    # but every repetition's start and end are among its boundaries.
+    scores = []
+    for _, t, x, truth in corpus_truth:
+        segs = seg1(zero_phase(x), FS)
+        scores.append(boundary_scores(segment_times(segs, t), truth, 0.15))
+    pooled = combine(scores)
+    assert pooled.recall >= 0.9
+    assert pooled.predicted > pooled.true

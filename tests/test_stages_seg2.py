@@ -198,3 +198,32 @@ def test_single_sample_push_accepts_scalar_time() -> None:
     det = IncrementalSeg2(PARAMS, FS)
     assert det.push(0.0, np.array([1.0, 2.0, 3.0, 4.0])) == []
     assert det.samples_seen == 1
+
+
+# -- on the corpus, with the angles the live path computes ----------------------------------
+
+
+@pytest.fixture(scope="module")
+def corpus_streams() -> list[tuple[int, np.ndarray, np.ndarray]]:
+    from streamprim.corpus import generate_item
+    from streamprim.kinematics import recording_angles
+
+    out = []
+    for subject, stim in [(7, 14), (10, 19)]:
+        item = generate_item(subject, stim)
+        t, angles = recording_angles(item.recording)
+        out.append((item.repetitions, t, causal(angles)))
+    return out
+
+
+@pytest.mark.parametrize("chunk", [1, 2, 3, 7, 64, 100_000])
+def test_stream_equals_batch_on_corpus_recordings(
+    corpus_streams: list[tuple[int, np.ndarray, np.ndarray]], chunk: int
+) -> None:
+    params = Seg2Params()  # the defaults the live service runs with
+    for repetitions, t, x in corpus_streams:
+        expected = batch_tuples(x, params)
+        assert len(expected) == repetitions  # one segment per repetition, as calibrated
+        got = run_stream(IncrementalSeg2(params, FS), t, x, chunk)
+        assert as_tuples(got) == expected
+        assert all(np.array_equal(s.angles, x[s.start : s.end]) for s in got)
