@@ -337,13 +337,21 @@ class MirrorOutputs:
             self.angles.write(ex)
         if self.frames is not None and len(ex):
             # frames on the simulation's clock, so the video runs at real speed whatever
-            # the playback speed was
+            # the playback speed was; from half a second before the first segment on (the
+            # wait for the first message is not worth a video)
             if self._next_frame is None:
-                self._next_frame = float(ex.t[0])
+                moving = np.flatnonzero(ex.label >= 0)
+                if not moving.size:
+                    self._sync()
+                    return
+                self._next_frame = max(float(ex.t[0]), float(ex.t[moving[0]]) - 0.5)
             while self._next_frame <= ex.t[-1] + 1e-9:
                 i = int(np.searchsorted(ex.t, self._next_frame + 1e-9, side="right") - 1)
                 self.frames.put(ex.qpos[max(i, 0)])
                 self._next_frame += 1.0 / self.fps
+        self._sync()
+
+    def _sync(self) -> None:
         if self.viewer is not None:
             self.viewer.sync()
 

@@ -162,6 +162,16 @@ class HumanoidRenderer:
             names = [m.camera(i).name for i in range(m.ncam)]
             raise SimulationError(f"no camera {camera!r} in the MJCF; it has {names}") from exc
         self.camera = camera
+        backend = str(getattr(getattr(mujoco, "GLContext", None), "__module__", ""))
+        if backend.endswith("glfw") and not (
+            os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+        ):
+            # GLFW without a display aborts the whole process rather than raising
+            raise SimulationError(
+                "MuJoCo was imported with the GLFW back end but there is no display: set "
+                "MUJOCO_GL=egl (or osmesa) before MuJoCo is first imported, e.g. in the "
+                "environment; streamprim's commands do this themselves"
+            )
         try:
             self._renderer: Any = mujoco.Renderer(m, self.height, self.width)
         except Exception as exc:  # GL back ends raise several unrelated types

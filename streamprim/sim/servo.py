@@ -51,21 +51,24 @@ class JointGains:
             )
 
 
-# Chosen for the shipped humanoid (arm about 4.9 kg, 75 cm): the right arm's shoulder at
-# about 12 Hz closed-loop bandwidth and near critical damping (kd ~ 2 sqrt(kp I) with the
-# arm's inertia about the shoulder, about 0.4 kg·m² extended), which keeps the tracking
-# error of the corpus's reconstructed segments under 2 deg RMS with gravity compensation
-# (docs/simulation.md has the figures). The left arm, waist and neck only hold a pose.
+# Chosen for the shipped humanoid (right arm 4.9 kg, 75 cm). The shoulder's inertia about
+# SFE/SAA is about 0.4 kg·m² with the arm extended: kp = 500 N·m/rad gives ~5.6 Hz natural
+# frequency and kd = 25 N·m·s/rad about 0.9 of critical damping; HR (small inertia about
+# the upper arm's axis) and ER (forearm and hand, ~0.1 kg·m² about the elbow) likewise.
+# Stiff enough that the reconstructed corpus segments are tracked far inside the 2 deg RMS
+# aim (docs/simulation.md has the figures, with and without gravity compensation), soft
+# enough that the arm still moves like a body (about 9 deg of sag per 10 N·m unbalanced).
+# The left arm, waist and neck only hold a pose.
 DEFAULT_GAINS: Mapping[str, JointGains] = MappingProxyType(
     {
-        "r_sfe": JointGains(2000.0, 60.0),
-        "r_saa": JointGains(2000.0, 60.0),
-        "r_hr": JointGains(600.0, 12.0),
-        "r_er": JointGains(600.0, 12.0),
+        "r_sfe": JointGains(500.0, 25.0),
+        "r_saa": JointGains(500.0, 25.0),
+        "r_hr": JointGains(150.0, 4.0),
+        "r_er": JointGains(150.0, 6.0),
         "l_sfe": JointGains(300.0, 20.0),
         "l_saa": JointGains(300.0, 20.0),
-        "l_hr": JointGains(150.0, 8.0),
-        "l_er": JointGains(150.0, 8.0),
+        "l_hr": JointGains(150.0, 4.0),
+        "l_er": JointGains(150.0, 6.0),
         "waist_flex": JointGains(4000.0, 250.0),
         "waist_lat": JointGains(4000.0, 250.0),
         "waist_twist": JointGains(3000.0, 150.0),
