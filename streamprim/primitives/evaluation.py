@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -60,6 +61,20 @@ PAPER_K: tuple[int, ...] = (10, 20, 30, 100, 170)
 
 
 # -- small helpers ----------------------------------------------------------------------
+
+
+def jsonable(obj: Any) -> Any:
+    """``obj`` with NaN and infinities replaced by None and numpy scalars by Python ones
+    (strict JSON has no NaN)."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
 
 
 def split_groups(
@@ -380,8 +395,8 @@ def unknown_rejection(
     m = model.clone(clusters=k).fit(
         tr_known.vectors, groups=tr_known.recording, labels=tr_known.stimulus
     )
-    d_known = np.asarray(m.nearest(m.project(te_known.vectors))[1])
-    d_unknown = np.asarray(m.nearest(m.project(unk_vecs))[1])
+    d_known = np.asarray(m.nearest(m.project(te_known.vectors))[1], dtype=np.float64)
+    d_unknown = np.asarray(m.nearest(m.project(unk_vecs))[1], dtype=np.float64)
     best_thr, best = youden_threshold(d_known, d_unknown)
     at_rule = rates_at(d_known, d_unknown, m.known_threshold)
     return {
@@ -400,6 +415,8 @@ def unknown_rejection(
         "best_fpr": best["fpr"],
         "known_distance_median": float(np.median(d_known)),
         "unknown_distance_median": float(np.median(d_unknown)),
+        "known_distances": [float(x) for x in d_known],
+        "unknown_distances": [float(x) for x in d_unknown],
     }
 
 
@@ -498,3 +515,158 @@ def causal_delay_s(fs: float, order: int = 10, cutoff: float = 0.25) -> float:
     from streamprim.primitives.filtering import butterworth_sos, group_delay_s
 
     return float(group_delay_s(butterworth_sos(order, cutoff), [0.05], fs)[0])
+
+
+# -- the whole evaluation ---------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class EvaluationRun:
+    """An evaluation's figures (``result``, JSON-ready) and the data behind them (for the
+    report's figures)."""
+
+    model: PrimitiveModel
+    result: dict[str, Any]
+    test_processed: list[ProcessedRecording]
+    test: SegmentSet
+    train_processed: list[ProcessedRecording] | None = None
+    train: SegmentSet | None = None
+
+
+def _shapes(model: PrimitiveModel, vectors: FloatArray) -> FloatArray:
+    from streamprim.primitives.model import position_offsets, vector_endpoints
+
+    if model.position_correction == "none" or vectors.shape[0] == 0:
+        return vectors
+    s, e = vector_endpoints(vectors, model.points)
+    return vectors - position_offsets(s, e, model.points, model.position_correction)
+
+
+def _left_out(processed: Sequence[ProcessedRecording]) -> list[dict[str, str]]:
+    return [{"name": p.name, "reason": p.error} for p in processed if p.error is not None]
+
+
+def model_summary(model: PrimitiveModel) -> dict[str, Any]:
+    """What a reader of an evaluation needs to know about the model."""
+    s = model.settings
+    return {
+        "id": model.model_id,
+        "segmenter": s.segmenter,
+        "segmenter_params": dict(s.segmenter_params),
+        "threshold_rule": s.threshold_rule,
+        "fs_hz": s.fs_hz,
+        "f": model.n_components_,
+        "k": model.n_clusters_,
+        "points": model.points,
+        "position_correction": model.position_correction,
+        "known_threshold": model.known_threshold,
+        "known_rule": dict(model.known_rule_),
+        "training_segments": model.n_segments_,
+        "training_recordings": model.training_set.get("recordings"),
+    }
+
+
+def run_evaluation(
+    model: PrimitiveModel,
+    test_inputs: Sequence[Any],
+    train_inputs: Sequence[Any] | None = None,
+    *,
+    extras: bool = True,
+    n_jobs: int = 1,
+    progress: bool = False,
+    on_step: Any = None,
+) -> EvaluationRun:
+    """Evaluate ``model`` on test recordings (and on its training recordings when given).
+
+    Every recording goes through the online path with the model's settings. With
+    ``train_inputs`` the paper's tables are computed for both segmenters (SEG-1 with its
+    default parameters, SEG-2 with the model's threshold, or calibrated when the model
+    uses SEG-1); without, the tables stored in the model file are reported (for the
+    model's segmenter only). ``extras``: unknown-movement rejection and position
+    correction (both need ``train_inputs``), segmentation quality (needs true
+    boundaries).
+    """
+    from streamprim.primitives.training import (
+        process_recordings,
+        resolve_settings,
+        segment_recordings,
+        segment_set,
+    )
+
+    def step(msg: str) -> None:
+        if on_step is not None:
+            on_step(msg)
+
+    settings = model.settings
+    step(f"IK, filter and {settings.segmenter} on {len(test_inputs)} test recordings")
+    test_f = process_recordings(test_inputs, settings, n_jobs=n_jobs, progress=progress)
+    test_p = segment_recordings(test_f, settings)
+    test = segment_set(test_p, model.points)
+    if len(test) == 0:
+        raise ModelError(
+            f"no segments in the {len(test_inputs)} test recordings with the model's "
+            f"{settings.segmenter} settings"
+        )
+    result: dict[str, Any] = {
+        "schema": "streamprim.evaluation/1",
+        "model": model_summary(model),
+        "test": set_summary(model, test),
+    }
+    result["test"]["left_out"] = _left_out(test_p)
+    train_p = train = None
+    tables: dict[str, Any] = {"seg1": None, "seg2": None, "source": "model file"}
+    if model.training_metrics:
+        tables[settings.segmenter] = model.training_metrics
+    if train_inputs:
+        step(f"IK and filter on {len(train_inputs)} training recordings")
+        train_f = process_recordings(train_inputs, settings, n_jobs=n_jobs, progress=progress)
+        train_p = segment_recordings(train_f, settings)
+        train = segment_set(train_p, model.points)
+        result["train"] = set_summary(model, train)
+        result["train"]["left_out"] = _left_out(train_p)
+        tables["source"] = "training recordings"
+        for seg in ("seg1", "seg2"):
+            step(f"the paper's tables with {seg} on the training recordings")
+            if seg == settings.segmenter:
+                segs = train
+            else:
+                other = (
+                    resolve_settings(train_f, segmenter="seg1", segmenter_params={})
+                    if seg == "seg1"
+                    else resolve_settings(train_f, segmenter="seg2")
+                )
+                segs = segment_set(segment_recordings(train_f, other), model.points)
+            if len(segs) < 2:
+                tables[seg] = {"segments": len(segs), "table1": None}
+                continue
+            f = min(model.n_components_, len(segs))
+            t = paper_tables(
+                _shapes(model, segs.vectors), f=f, seed=model.seed, n_init=model.n_init
+            )
+            t["segmenter"] = seg
+            t["params"] = (
+                dict(settings.segmenter_params)
+                if seg == settings.segmenter
+                else dict(other.segmenter_params)
+            )
+            tables[seg] = t
+    result["tables"] = tables
+    if extras:
+        beyond: dict[str, Any] = {}
+        if train is not None and len(train):
+            step("unknown-movement rejection (3 stimuli left out)")
+            beyond["unknown_rejection"] = unknown_rejection(model, train, test)
+            step("position correction, with and without")
+            beyond["position_correction"] = position_correction_study(model, train, test)
+        seg_q = segmentation_quality(test_p)
+        if seg_q is not None:
+            beyond["segmentation"] = seg_q
+        result["beyond"] = beyond
+    return EvaluationRun(
+        model=model,
+        result=jsonable(result),
+        test_processed=test_p,
+        test=test,
+        train_processed=train_p,
+        train=train,
+    )

@@ -25,6 +25,7 @@ with fewer, a cubic is not determined by the data and the shape in between is in
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -156,6 +157,15 @@ def devectorise_at(vec: ArrayLike, u: ArrayLike) -> FloatArray:
     uu = np.asarray(u, dtype=np.float64)
     if uu.ndim != 1 or not np.all(np.isfinite(uu)):
         raise SegmentationError(f"normalised times must be a finite (n,) array, got {uu.shape}")
-    blocks = v.reshape(N_DOF, points).T  # (points, 4)
-    spline = CubicSpline(np.linspace(0.0, 1.0, points), blocks, axis=0, bc_type="not-a-knot")
-    return np.asarray(spline(uu), dtype=np.float64)
+    # the spline through fixed knots is linear in the data: basis (n, points) @ data
+    basis = np.asarray(_unit_spline(points)(uu), dtype=np.float64)
+    out: FloatArray = basis @ v.reshape(N_DOF, points).T
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _unit_spline(points: int) -> CubicSpline:
+    """The not-a-knot splines through the unit vectors at ``linspace(0, 1, points)``: column
+    j is the spline of the j-th unit vector, so ``spline(u) @ y`` is the spline of ``y``.
+    Built once per ``points`` (a pure function of it; never mutated)."""
+    return CubicSpline(np.linspace(0.0, 1.0, points), np.eye(points), axis=0, bc_type="not-a-knot")
