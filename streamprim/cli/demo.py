@@ -222,21 +222,30 @@ class LatencyProbe:
     the segment. The subscriber's ``received_mono`` is on the same clock.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, calibrated: Callable[[], bool] = lambda: True) -> None:
         self._arrived = math.nan
+        self._calibrated = calibrated
+        self._was_calibrated = True
         self.closed_at: dict[int, float] = {}
+        self.classified_at: dict[int, float] = {}
+        # segments whose closing record was also the one the IK calibration waited for
+        self.with_calibration: set[int] = set()
 
     async def start(self, info: Any) -> None:
         return None
 
     def on_samples(self, chunk: Any) -> None:
         self._arrived = float(chunk.arrived)
+        self._was_calibrated = self._calibrated()
 
     def on_angles(self, angles: Any) -> None:
         return None
 
     def on_segment(self, msg: SegmentMessage) -> None:
         self.closed_at[msg.seq] = self._arrived
+        self.classified_at[msg.seq] = time.perf_counter()
+        if not self._was_calibrated:
+            self.with_calibration.add(msg.seq)
 
     def on_fault(self, what: str) -> None:
         return None
@@ -250,6 +259,7 @@ class LatencyProbe:
 class Received:
     message: SegmentMessage
     latency_ms: float | None
+    with_calibration: bool = False
 
 
 @dataclass
@@ -269,7 +279,12 @@ class DemoResult:
 
     def summary(self) -> dict[str, Any]:
         msgs = [r.message for r in self.received]
-        lat = [r.latency_ms for r in self.received if r.latency_ms is not None]
+        lat = [
+            r.latency_ms
+            for r in self.received
+            if r.latency_ms is not None and not r.with_calibration
+        ]
+        calib = [r.latency_ms for r in self.received if r.with_calibration and r.latency_ms]
         rms = sorted(m.reconstruction_rms_deg for m in msgs)
         return {
             "schema": "streamprim.demo/1",
@@ -290,6 +305,7 @@ class DemoResult:
                 "p99": percentile(lat, 99),
                 "max": max(lat) if lat else math.nan,
                 "samples": len(lat),
+                "with_ik_calibration": calib,
             },
             "reconstruction_rms_deg": {
                 "median": percentile(rms, 50),
@@ -377,9 +393,9 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
             console.say("streamprim demo: the whole pipeline on this machine, no hardware.")
             console.say(f"  tracker   {tracker.description}")
             console.say(f"  broker    {broker.kind} at {broker.settings.url}")
+            shipped = "the shipped default, " if args.model == "default" else ""
             console.say(
-                f"  model     {model.model_id} ({'the shipped default, ' if args.model == 'default' else ''}"
-                f"f = {model.n_components_} "
+                f"  model     {model.model_id} ({shipped}f = {model.n_components_} "
                 f"eigenmovements, k = {model.n_clusters_} primitives)"
             )
             console.say(f"  video     {video if video is not None else video_note}")
@@ -389,7 +405,7 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
             )
 
             # -- the subscriber: prints every segment as it arrives
-            probe = LatencyProbe()
+            probe = LatencyProbe()  # told about the IK calibration once the pipeline exists
             seen: dict[int, Received] = {}
             sub = Subscriber(broker.settings, tracker=DEMO_TRACKER, kinds=("segment", "status"))
             segments_file = (out / "segments.jsonl").open("w", encoding="utf-8")
@@ -405,7 +421,15 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
                             if closed is not None and math.isfinite(closed)
                             else None
                         )
-                        seen[msg.seq] = Received(msg, lat)
+                        seen[msg.seq] = Received(msg, lat, msg.seq in probe.with_calibration)
+                        if lat is not None:
+                            log.debug(
+                                "seq %d: classified %.1f ms after the closing record, "
+                                "received %.1f ms after that",
+                                msg.seq,
+                                (probe.classified_at[msg.seq] - closed) * 1e3,  # type: ignore[operator]
+                                (ev.received_mono - probe.classified_at[msg.seq]) * 1e3,
+                            )
                         segments_file.write(msg.to_json() + "\n")
                         segments_file.flush()
                         console.segment(msg, lat)
@@ -427,6 +451,8 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
                 orientation_kind=source.orientation_kind,
                 source=source.description,
             )
+            _warm_up(pipeline, model)
+            probe._calibrated = lambda: pipeline.ik.calibration_ is not None
             publisher = PublisherListener(
                 broker.settings,
                 PublisherSettings(flush_timeout_s=5.0, status_interval_s=2.0),
@@ -470,6 +496,24 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
             result.video = mirror.video
             result.video_note = video_note or mirror.note
     return result
+
+
+def _warm_up(pipeline: Any, model: Any) -> None:
+    """Classify and rebuild one synthetic segment before the stream starts.
+
+    The first use of the classifier and of the reconstruction imports and sets up what
+    they need (splines, arrays) in this process, which would otherwise be counted in the
+    first real segment's latency.
+    """
+    import numpy as np
+
+    from streamprim.sim.execute import piece_from_message
+
+    t = np.arange(60) / 30.0
+    wave = np.sin(np.pi * t / t[-1])[:, None]
+    angles = np.array([20.0, 10.0, 5.0, 40.0]) + wave * np.array([30.0, 10.0, 10.0, 40.0])
+    msg = pipeline.classifier.classify(t, angles, tracker=DEMO_TRACKER, seq=0)
+    piece_from_message(msg, model)
 
 
 async def _wait_for(aw: Any, within_s: float, what: str) -> None:
@@ -645,6 +689,11 @@ def print_summary(console: Console, s: dict[str, Any]) -> None:
         f"(last byte of the record that closed a segment -> subscriber; "
         f"{lat['samples']} segments)"
     )
+    for v in lat["with_ik_calibration"]:
+        console.say(
+            f"                  + {_fmt(v, 'ms')} for the first segment, which waited for "
+            "the arm's calibration (the first seconds of the stream)"
+        )
     rec = s["reconstruction_rms_deg"]
     console.say(
         f"  reconstruction  median {_fmt(rec['median'], 'deg')} RMS "
