@@ -1,0 +1,1187 @@
+"""Sans-I/O codec: bytes -> records, values -> bytes, commands -> bytes.
+
+:class:`Decoder` takes bytes as they arrive (``feed``) and returns the data records it could
+frame and validate; replies (``2``-records) are queued for :meth:`Decoder.take_replies`.
+It never reads a port or a clock: the caller passes each chunk's read time.
+
+Framing follows the best of the public drivers and goes further:
+
+* every candidate starts with ``0``, a configured station digit and a valid error/BIT byte
+  (space or letter), and has the length that station's output list gives;
+* every field is checked byte by byte: ASCII numbers must be exactly what C's ``%7.2f`` /
+  ``%7.4f`` print (decimal point in its column, digits right-aligned, no leading zeros), so a
+  lost or extra byte anywhere moves a decimal point and the record is rejected, never
+  emitted with shifted fields; literal items (space, CR LF) must be where the list puts them;
+  binary values must be finite and physically plausible (unit quaternions, angles in range);
+* on a failure exactly one byte is discarded and the scan resumes at the next possible
+  header, so the good records that follow are kept (VRPN flushes its whole buffer here);
+* in binary, where any byte value can occur inside a float, a record found after discarded
+  bytes is only accepted once the next record's header confirms the framing.
+
+The output is identical whether the bytes arrive whole, in halves, or one byte at a time:
+every decision depends only on the bytes, and the decoder waits rather than guesses.
+Runs of well-framed records are validated with numpy in bulk; the same function checks a
+single candidate, so bulk and byte-wise decoding cannot disagree.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fastrak.errors import EncodeError, OutputListError
+from fastrak.outputlist import (
+    DEFAULT_OUTPUT_LIST,
+    ITEMS,
+    STATIONS,
+    FieldKind,
+    Format,
+    OutputList,
+    RecordFormat,
+    Units,
+)
+from fastrak.records import NO_ERROR, Record, Reply
+
+U8 = NDArray[np.uint8]
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+
+# -------------------------------------------------------------------------------------
+# byte classes
+
+_ZERO, _TWO, _SPACE, _MINUS, _PLUS, _DOT, _CR, _LF = (ord(c) for c in "02 -+.\r\n")
+_LETTERS = frozenset(range(ord("A"), ord("Z") + 1)) | frozenset(range(ord("a"), ord("z") + 1))
+_STATUS_OK: tuple[bool, ...] = tuple(b == _SPACE or b in _LETTERS for b in range(256))
+_DIGITS = frozenset(range(ord("0"), ord("9") + 1))
+_CHR = tuple(chr(b) for b in range(256))
+_PRINTABLE: tuple[bool, ...] = tuple(0x20 <= b < 0x7F for b in range(256))
+
+_DIGV = np.zeros(256, np.float64)
+_DIGV[48:58] = np.arange(10)
+_IS_MINUS = np.zeros(256, np.float64)
+_IS_MINUS[_MINUS] = 1.0
+# integer-part classes: 0 space, 1 minus, 2 digit, 3 anything else
+_CLS = np.full(256, 3, np.int8)
+_CLS[_SPACE] = 0
+_CLS[_MINUS] = 1
+_CLS[48:58] = 2
+_P10 = np.array([10.0**k for k in range(23)])
+
+_BULK_BYTES = 1 << 18
+
+MAX_REPLY = 256
+"""Longest reply record accepted (the error record echoes the offending command)."""
+
+FAIL_IMPLAUSIBLE = -1
+
+REASONS = ("truncated", "malformed", "terminator", "implausible", "unconfirmed", "incomplete")
+"""Why a candidate record was rejected (keys of :attr:`DecoderStats.rejected`):
+
+* ``truncated``: another record's header starts inside it (bytes were lost);
+* ``malformed``: a byte breaks the field layout (an extra or lost byte, garbage);
+* ``terminator``: the fields are fine but the CR LF (or trailing space) is not there;
+* ``implausible``: binary values that are not finite or out of physical range;
+* ``unconfirmed``: a binary candidate after discarded bytes not followed by a header;
+* ``incomplete``: the stream ended (``flush``) in the middle of it.
+"""
+
+
+# -------------------------------------------------------------------------------------
+# compiled record layout
+
+
+class _Layout:
+    """One station's record layout, compiled into lookup tables for vectorised checks.
+
+    Everything is gathers and small reductions on ``(k, L)`` uint8 blocks (no BLAS: a
+    matrix product on these shapes is slower than indexing, and spins threads).
+    """
+
+    def __init__(self, station: int, fmt: RecordFormat) -> None:
+        self.station = station
+        self.fmt = fmt
+        self.length = L = fmt.length
+        self.nvalues = V = fmt.value_count
+        allowed = np.zeros((L, 256), bool)
+        allowed[0, _ZERO] = True
+        allowed[1, ord(str(station))] = True
+        allowed[2, [b for b in range(256) if _STATUS_OK[b]]] = True
+        # digit-coded values (ASCII fields, stylus): 6 digit columns each (padded with
+        # column 0, which always holds '0' and gets weight 0), and up to 4 sign columns
+        dig_vals: list[int] = []
+        dig_cols: list[list[int]] = []
+        dig_w: list[list[float]] = []
+        sign_cols: list[list[int]] = []
+        div: list[float] = []
+        fixed: list[list[int]] = []  # integer-part columns of FIXED2 fields
+        fixed4: list[list[int]] = []
+        ext_vals: list[int] = []
+        ext_exp_cols: list[list[int]] = []
+        ext_esign: list[int] = []
+        ext_lead: list[int] = []
+        float_cols: list[int] = []
+        float_vals: list[int] = []
+        b16_cols: list[int] = []
+        b16_vals: list[int] = []
+        b16_scale: list[float] = []
+        lo = np.full(V, -np.inf)
+        hi = np.full(V, np.inf)
+        norm_groups: list[list[int]] = []
+        digits = sorted(_DIGITS)
+        term: list[int] = []
+        col = 3
+        vi = 0
+        first16 = True
+
+        def digit_value(
+            vidx: int, cols: list[int], weights: list[float], signs: list[int], divisor: float
+        ) -> None:
+            pad = 6 - len(cols)
+            dig_vals.append(vidx)
+            dig_cols.append(cols + [0] * pad)
+            dig_w.append(weights + [0.0] * pad)
+            sign_cols.append(signs + [0] * (4 - len(signs)))
+            div.append(divisor)
+
+        for code in fmt.output_list.items:
+            it = ITEMS[code]
+            kind = it.kind(fmt.format)
+            size = it.size(fmt.format)
+            term = []
+            if kind is FieldKind.SPACE:
+                allowed[col, _SPACE] = True
+                term = [col]
+            elif kind is FieldKind.CRLF:
+                allowed[col, _CR] = True
+                allowed[col + 1, _LF] = True
+                term = [col, col + 1]
+            elif kind is FieldKind.STYLUS:
+                c = col
+                if fmt.format is Format.BINARY:
+                    allowed[col, _SPACE] = True
+                    c = col + 1
+                allowed[c, [ord("0"), ord("1")]] = True
+                digit_value(vi, [c], [1.0], [], 1.0)
+            elif kind in (FieldKind.FIXED2, FieldKind.FIXED4):
+                d = 2 if kind is FieldKind.FIXED2 else 4
+                ni = 7 - d - 1
+                for k in range(it.count):
+                    c0 = col + 7 * k
+                    ints = list(range(c0, c0 + ni))
+                    for c in ints:
+                        allowed[c, [_SPACE, _MINUS, *digits]] = True
+                    allowed[c0 + ni, _DOT] = True
+                    decs = list(range(c0 + ni + 1, c0 + 7))
+                    for c in decs:
+                        allowed[c, digits] = True
+                    digit_value(
+                        vi + k,
+                        ints + decs,
+                        [10.0 ** (d + ni - 1 - j) for j in range(ni + d)],
+                        ints,
+                        10.0**d,
+                    )
+                    (fixed if d == 2 else fixed4).append(ints)
+            elif kind is FieldKind.EXT:
+                for k in range(it.count):
+                    c0 = col + 13 * k
+                    allowed[c0, [_SPACE, _MINUS]] = True
+                    mant = [c0 + 1, *range(c0 + 3, c0 + 8)]
+                    for c in mant:
+                        allowed[c, digits] = True
+                    allowed[c0 + 2, _DOT] = True
+                    allowed[c0 + 8, ord("E")] = True
+                    allowed[c0 + 9, [_PLUS, _MINUS]] = True
+                    allowed[[c0 + 10, c0 + 11], :] = False
+                    for c in (c0 + 10, c0 + 11):
+                        allowed[c, digits] = True
+                    allowed[c0 + 12, _SPACE] = True
+                    digit_value(vi + k, mant, [10.0 ** (5 - j) for j in range(6)], [c0], 1.0)
+                    ext_vals.append(vi + k)
+                    ext_exp_cols.append([c0 + 10, c0 + 11])
+                    ext_esign.append(c0 + 9)
+                    ext_lead.append(c0 + 1)
+            elif kind is FieldKind.FLOAT32:
+                for k in range(it.count):
+                    cs = list(range(col + 4 * k, col + 4 * k + 4))
+                    allowed[cs, :] = True
+                    float_cols.extend(cs)
+                    float_vals.append(vi + k)
+                q = it.quantity
+                idx = list(range(vi, vi + it.count))
+                if q in ("position", "relative"):
+                    lo[idx], hi[idx] = -1000.0, 1000.0
+                elif q == "euler":
+                    lo[idx] = [-180.01, -90.01, -180.01]
+                    hi[idx] = [180.01, 90.01, 180.01]
+                elif q in ("quaternion", "x_axis", "y_axis", "z_axis"):
+                    lo[idx], hi[idx] = -1.0001, 1.0001
+                    if q == "quaternion":
+                        norm_groups.append(idx)
+            elif kind is FieldKind.BITS16:
+                for k in range(it.count):
+                    c0 = col + 2 * k
+                    # bit 7 marks the first 16-bit byte of the record; all others have it clear
+                    if first16:
+                        allowed[c0, 0x80:] = True
+                        first16 = False
+                    else:
+                        allowed[c0, :0x80] = True
+                    allowed[c0 + 1, :0x80] = True
+                    b16_cols.extend((c0, c0 + 1))
+                    b16_vals.append(vi + k)
+                    b16_scale.append(it.scale16)
+            col += size
+            vi += it.count
+        assert col == L
+        assert vi == V
+        self.term_cols = frozenset(term)
+        self.allowed_flat = allowed.reshape(-1)
+        self.col_base = (np.arange(L, dtype=np.intp) * 256)[None, :]
+        ip = np.intp
+        self.dig_vals = np.array(dig_vals, ip)
+        self.dig_cols = np.array(dig_cols, ip).reshape(-1, 6)
+        self.dig_w = np.array(dig_w).reshape(-1, 6)
+        self.sign_cols = np.array(sign_cols, ip).reshape(-1, 4)
+        self.div = np.array(div)
+        self.int_groups = [np.array(g, ip) for g in (fixed, fixed4) if g]
+        self.ext_vals = np.array(ext_vals, ip)
+        self.ext_pos = np.searchsorted(self.dig_vals, self.ext_vals)
+        self.ext_exp_cols = np.array(ext_exp_cols, ip).reshape(-1, 2)
+        self.ext_esign = np.array(ext_esign, ip)
+        self.ext_lead = np.array(ext_lead, ip)
+        self.float_cols = np.array(float_cols, ip)
+        self.float_vals = np.array(float_vals, ip)
+        self.b16_cols = np.array(b16_cols, ip)
+        self.b16_vals = np.array(b16_vals, ip)
+        self.b16_scale = np.array(b16_scale)
+        self.lo = lo
+        self.hi = hi
+        self.bounded = np.flatnonzero(np.isfinite(lo))
+        self.norm_groups = [np.array(g, ip) for g in norm_groups]
+
+    def check(self, R: U8) -> tuple[I64, F64]:
+        """Validate ``k`` candidate records at once.
+
+        ``R``: ``(k, L)`` uint8. Returns ``fail`` ``(k,)``: the first failing column, ``L``
+        when the record is valid, :data:`FAIL_IMPLAUSIBLE` when the bytes are well formed but
+        the values are not plausible; and ``values`` ``(k, V)`` float64 (garbage in rows
+        that fail).
+        """
+        k, L = R.shape
+        bad = ~np.take(self.allowed_flat, R + self.col_base)
+        for ic in self.int_groups:
+            # the integer part must read: spaces, an optional minus, digits without a
+            # leading zero (C's %7.2f / %7.4f); a violation marks the later column
+            chars = R[:, ic]  # (k, nf, ni)
+            C = _CLS[chars]
+            v = np.zeros(C.shape, bool)
+            if ic.shape[1] > 1:
+                prev, cur = C[..., :-1], C[..., 1:]
+                v[..., 1:] |= (cur < prev) | ((cur == 1) & (prev == 1))
+                lead = chars[..., :-1] == _ZERO
+                lead[..., 1:] &= C[..., :-2] != 2
+                v[..., :-1] |= lead
+            v[..., -1] |= C[..., -1] != 2
+            bad[:, ic.reshape(-1)] |= v.reshape(k, -1)
+        vals = np.zeros((k, self.nvalues))
+        if self.dig_vals.size:
+            dv = np.einsum("kvd,vd->kv", _DIGV[R[:, self.dig_cols]], self.dig_w)
+            if self.ext_vals.size:
+                self._ext(R, dv, bad)
+            dv /= self.div
+            neg = (R[:, self.sign_cols] == _MINUS).any(axis=2)
+            np.negative(dv, out=dv, where=neg)
+            vals[:, self.dig_vals] = dv
+        if self.float_vals.size:
+            fl = np.ascontiguousarray(R[:, self.float_cols]).view("<f4")
+            with np.errstate(invalid="ignore"):  # signalling NaNs in garbage
+                vals[:, self.float_vals] = fl
+        if self.b16_vals.size:
+            B = R[:, self.b16_cols].astype(np.int64)
+            u = ((B[:, 0::2] & 0x7F) << 2) | ((B[:, 1::2] & 0x7F) << 9)
+            u = np.where(u >= 32768, u - 65536, u)
+            vals[:, self.b16_vals] = u * self.b16_scale / 32768.0
+        first = bad.argmax(axis=1)
+        anybad = bad[np.arange(k), first]
+        fail = np.where(anybad, first, L).astype(np.int64)
+        if self.bounded.size:
+            with np.errstate(invalid="ignore", over="ignore"):
+                b = self.bounded
+                vb = vals[:, b]
+                implaus = ~((vb >= self.lo[b]) & (vb <= self.hi[b])).all(axis=1)
+                for g in self.norm_groups:
+                    n2 = (vals[:, g] ** 2).sum(axis=1)
+                    implaus |= ~((n2 > 0.98) & (n2 < 1.02))
+            fail[~anybad & implaus] = FAIL_IMPLAUSIBLE
+        return fail, vals
+
+    def _ext(self, R: U8, dv: F64, bad: NDArray[np.bool_]) -> None:
+        """Scale the extended fields' integer mantissas in ``dv`` by their exponents."""
+        ep = self.ext_pos
+        mant = dv[:, ep]
+        ed = np.einsum("kvd,d->kv", _DIGV[R[:, self.ext_exp_cols]], np.array([10.0, 1.0]))
+        eneg = R[:, self.ext_esign] == _MINUS
+        e = np.where(eneg, -ed, ed).astype(np.int64) - 5
+        out = np.empty_like(mant)
+        pos = (e >= 0) & (e <= 22)
+        negx = (e < 0) & (e >= -22)
+        out[pos] = mant[pos] * _P10[e[pos]]
+        out[negx] = mant[negx] / _P10[-e[negx]]
+        rest = ~(pos | negx)
+        if rest.any():
+            # outside the exact powers of ten: let Python's correctly rounded parser do it
+            for r, c in zip(*np.nonzero(rest), strict=True):
+                out[r, c] = float(f"{int(mant[r, c])}e{int(e[r, c])}")
+        dv[:, ep] = out
+        # '%.5E' prints a non-zero leading digit, except for zero itself ("0.00000E+00")
+        lead_zero = R[:, self.ext_lead] == _ZERO
+        wrong = lead_zero & ((mant != 0) | (ed != 0) | eneg)
+        if wrong.any():
+            rows, which = np.nonzero(wrong)
+            bad[rows, self.ext_lead[which]] = True
+
+
+# -------------------------------------------------------------------------------------
+# decoder
+
+
+@dataclass
+class DecoderStats:
+    """Counters of a :class:`Decoder` (all since construction or :meth:`Decoder.clear_stats`).
+
+    ``rejected`` counts candidate records (a valid 3-byte header was seen) by reason, see
+    :data:`REASONS`; ``bytes_discarded`` every byte not part of an emitted record or reply;
+    ``flagged`` the emitted records that carry an error/BIT letter, by letter; ``resyncs``
+    how often framing was lost (bytes discarded after a good record).
+    """
+
+    bytes_in: int = 0
+    bytes_discarded: int = 0
+    records: int = 0
+    replies: int = 0
+    resyncs: int = 0
+    rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REASONS, 0))
+    flagged: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
+
+    def copy(self) -> DecoderStats:
+        return DecoderStats(
+            self.bytes_in,
+            self.bytes_discarded,
+            self.records,
+            self.replies,
+            self.resyncs,
+            dict(self.rejected),
+            dict(self.flagged),
+        )
+
+    def summary(self) -> str:
+        """One line: records, replies, rejections by reason, bytes discarded."""
+        rej = ", ".join(f"{k} {v}" for k, v in self.rejected.items() if v) or "none"
+        flg = ", ".join(f"'{k}' {v}" for k, v in sorted(self.flagged.items())) or "none"
+        return (
+            f"{self.records} records, {self.replies} replies; rejected {self.rejected_total} "
+            f"({rej}); {self.bytes_discarded} of {self.bytes_in} bytes discarded; "
+            f"flagged by the device: {flg}"
+        )
+
+
+@dataclass
+class _Run:
+    """Accepted records of one layout found in one scan."""
+
+    layout: _Layout
+    offsets: I64  # (k,) stream offsets of first bytes
+    values: F64  # (k, V)
+    errors: U8  # (k,)
+    raw: U8  # (k, L)
+    times: F64 | None = None  # (k,) read times, set before the chunk table is pruned
+
+
+@dataclass(frozen=True)
+class RecordTable:
+    """Decoded records as columns (for replaying long captures fast).
+
+    Every array has one row per record, in stream order. Values are in the device's units
+    (``units``); quantities a station's output list lacks are NaN. ``error`` is the ASCII
+    code of the error/BIT byte (32 = no error); ``t`` the read time (NaN when unknown).
+    """
+
+    t: F64
+    station: NDArray[np.int8]
+    error: U8
+    offset: I64
+    quantities: dict[str, F64]
+    units: Units
+
+    def __len__(self) -> int:
+        return int(self.station.shape[0])
+
+    def get(self, quantity: str) -> F64 | None:
+        """``(n, count)`` values of ``quantity`` (``position``, ``euler``, ...), or None."""
+        return self.quantities.get(quantity)
+
+    @staticmethod
+    def concatenate(parts: Sequence[RecordTable], units: Units) -> RecordTable:
+        if not parts:
+            return _empty_table(units)
+        keys: list[str] = []
+        for p in parts:
+            keys.extend(k for k in p.quantities if k not in keys)
+        q: dict[str, F64] = {}
+        for k in keys:
+            from fastrak.outputlist import QUANTITY_COUNT
+
+            cols = QUANTITY_COUNT[k]
+            q[k] = np.concatenate(
+                [p.quantities.get(k, np.full((len(p), cols), np.nan)) for p in parts]
+            )
+        return RecordTable(
+            t=np.concatenate([p.t for p in parts]),
+            station=np.concatenate([p.station for p in parts]),
+            error=np.concatenate([p.error for p in parts]),
+            offset=np.concatenate([p.offset for p in parts]),
+            quantities=q,
+            units=units,
+        )
+
+
+def _empty_table(units: Units) -> RecordTable:
+    return RecordTable(
+        t=np.zeros(0),
+        station=np.zeros(0, np.int8),
+        error=np.zeros(0, np.uint8),
+        offset=np.zeros(0, np.int64),
+        quantities={},
+        units=units,
+    )
+
+
+def _formats_for(
+    output_list: OutputList | str | Sequence[int] | Mapping[int, OutputList | str | RecordFormat],
+    fmt: Format,
+    units: Units,
+    stations: Iterable[int] | None,
+) -> dict[int, RecordFormat]:
+    if isinstance(output_list, Mapping):
+        out: dict[int, RecordFormat] = {}
+        for s, ol in output_list.items():
+            if isinstance(ol, RecordFormat):
+                out[int(s)] = ol
+            else:
+                lst = ol if isinstance(ol, OutputList) else OutputList.parse(ol)
+                out[int(s)] = RecordFormat(lst, fmt, units)
+        if stations is not None:
+            out = {s: out[s] for s in stations}
+        return out
+    ol = output_list if isinstance(output_list, OutputList) else OutputList.parse(output_list)
+    rf = RecordFormat(ol, fmt, units)
+    return {int(s): rf for s in (STATIONS if stations is None else stations)}
+
+
+class Decoder:
+    """Incremental FASTRAK stream decoder (sans-I/O).
+
+    Parameters
+    ----------
+    output_list:
+        The output list of every station (``"2,4,1"``, an :class:`OutputList`), or a mapping
+        station -> list when they differ.
+    format, units:
+        Data format and position units the device was set to.
+    stations:
+        Stations whose records are accepted (default 1-4); headers naming others are noise.
+    confirm:
+        Require, after discarded bytes, that the next header follows a candidate before
+        accepting it. Default: on for binary (where a float can look like a header), off for
+        ASCII (where the byte-exact field check already rules out a false frame).
+    byte_time:
+        Seconds one byte takes on the line (10 / baud); used to back-date a record's time to
+        its first byte within a chunk. 0 gives every record its chunk's read time.
+    replies:
+        Recognise ``2``-records (replies to commands) in the stream.
+    """
+
+    def __init__(
+        self,
+        output_list: OutputList
+        | str
+        | Sequence[int]
+        | Mapping[int, OutputList | str | RecordFormat] = (DEFAULT_OUTPUT_LIST),
+        *,
+        format: Format = Format.ASCII,
+        units: Units = Units.INCHES,
+        stations: Iterable[int] | None = None,
+        confirm: bool | None = None,
+        byte_time: float = 0.0,
+        replies: bool = True,
+    ) -> None:
+        self._confirm_opt = confirm
+        self.byte_time = float(byte_time)
+        self.replies_enabled = replies
+        self.stats = DecoderStats()
+        self._buf = bytearray()
+        self._base = 0  # stream offset of _buf[0]
+        self._chunks: list[tuple[int, int, float]] = []  # (start, end, t) still in _buf
+        self._anchored = True
+        self._replies: list[Reply] = []
+        self._cur_cycle: list[int] = []
+        self._cycle: tuple[int, ...] = ()
+        self.configure(_formats_for(output_list, format, units, stations))
+
+    # --- configuration -------------------------------------------------------------
+
+    def configure(self, formats: Mapping[int, RecordFormat]) -> None:
+        """Set the stations and their record formats (e.g. after the device was reprogrammed).
+
+        Bytes already buffered are decoded with the new formats.
+        """
+        if not formats:
+            raise OutputListError("the decoder needs at least one station")
+        for s in formats:
+            if s not in STATIONS:
+                raise OutputListError(f"stations are 1-4; got {s}")
+        self.formats: dict[int, RecordFormat] = dict(sorted(formats.items()))
+        self._layouts: dict[int, _Layout] = {}
+        cache: dict[RecordFormat, dict[int, _Layout]] = {}
+        for s, rf in self.formats.items():
+            self._layouts[ord(str(s))] = _Layout(s, rf)
+            cache.setdefault(rf, {})[s] = self._layouts[ord(str(s))]
+        self._order = tuple(self.formats)
+        fmts = {rf.format for rf in self.formats.values()}
+        units = {rf.units for rf in self.formats.values()}
+        if len(fmts) > 1 or len(units) > 1:
+            # the data format (F/f) and units (U/u) are settings of the whole device
+            raise OutputListError(
+                "all stations share one data format and one unit; got "
+                f"{sorted(f.value for f in fmts)} and {sorted(u.value for u in units)}"
+            )
+        self.format = fmts.pop()
+        self.units = units.pop()
+        self.confirm = (
+            self.format is Format.BINARY if self._confirm_opt is None else self._confirm_opt
+        )
+        self._bulk_rows = 4
+
+    @property
+    def pending(self) -> int:
+        """Bytes buffered, waiting for the rest of a record."""
+        return len(self._buf)
+
+    @property
+    def offset(self) -> int:
+        """Stream offset of the next byte to be fed."""
+        return self._base + len(self._buf)
+
+    def reset(self, *, anchored: bool = True) -> None:
+        """Drop buffered bytes (counted as discarded), e.g. after flushing the port.
+
+        ``anchored``: the next byte starts a record (true after ``c`` + flush + ``C``).
+        """
+        self.stats.bytes_discarded += len(self._buf)
+        self._base += len(self._buf)
+        self._buf.clear()
+        self._chunks.clear()
+        self._anchored = anchored
+        self._cur_cycle = []
+
+    def clear_stats(self) -> None:
+        self.stats = DecoderStats()
+
+    def take_replies(self) -> list[Reply]:
+        """The reply records decoded so far (and forget them)."""
+        out, self._replies = self._replies, []
+        return out
+
+    # --- feeding ---------------------------------------------------------------------
+
+    def feed(self, data: bytes | bytearray | memoryview, t: float | None = None) -> list[Record]:
+        """Add bytes read at monotonic time ``t`` (s); return the records completed."""
+        return self._records(self._push(data, t, final=False))
+
+    def flush(self) -> list[Record]:
+        """End of stream: decide on buffered bytes (no more will come); return records."""
+        return self._records(self._push(b"", None, final=True))
+
+    def feed_table(
+        self, data: bytes | bytearray | memoryview, t: float | None = None
+    ) -> RecordTable:
+        """Like :meth:`feed` but returns columns (fast for long captures)."""
+        return self._table(self._push(data, t, final=False))
+
+    def flush_table(self) -> RecordTable:
+        return self._table(self._push(b"", None, final=True))
+
+    # --- internals -----------------------------------------------------------------
+
+    def _push(
+        self, data: bytes | bytearray | memoryview, t: float | None, final: bool
+    ) -> list[_Run]:
+        if data:
+            n = len(data)
+            start = self._base + len(self._buf)
+            self._buf += data
+            self.stats.bytes_in += n
+            if t is not None:
+                self._chunks.append((start, start + n, float(t)))
+        if not self._buf:
+            return []
+        return self._scan(final)
+
+    def _scan(self, final: bool) -> list[_Run]:
+        data = bytes(self._buf)
+        n = len(data)
+        arr = np.frombuffer(data, np.uint8)
+        runs: list[_Run] = []
+        layouts = self._layouts
+        status_ok = _STATUS_OK
+        stats = self.stats
+        pos = 0
+        discarded = 0
+        while pos < n:
+            b = data[pos]
+            if b == _ZERO:
+                if pos + 3 > n:
+                    if final:
+                        discarded += 1
+                        pos += 1
+                        self._lose()
+                        continue
+                    break
+                lay = layouts.get(data[pos + 1])
+                if lay is None or not status_ok[data[pos + 2]]:
+                    discarded += 1
+                    pos += 1
+                    self._lose()
+                    continue
+                L = lay.length
+                if pos + L > n:
+                    if final:
+                        stats.rejected["incomplete"] += 1
+                        discarded += 1
+                        pos += 1
+                        self._lose()
+                        continue
+                    break
+                if self._anchored and n - pos >= 2 * L:
+                    got = self._bulk(arr, pos, n, lay, runs)
+                    if got:
+                        pos = got
+                        continue
+                fail, vals = lay.check(arr[pos : pos + L][None, :])
+                fc = int(fail[0])
+                if fc == L:
+                    if self.confirm and not self._anchored:
+                        nxt = pos + L
+                        if nxt + 3 > n:
+                            if not final:
+                                break
+                        elif not self._header_at(data, nxt):
+                            stats.rejected["unconfirmed"] += 1
+                            discarded += 1
+                            pos += 1
+                            continue
+                    runs.append(
+                        _Run(
+                            lay,
+                            np.array([self._base + pos], np.int64),
+                            vals,
+                            arr[pos + 2 : pos + 3].copy(),
+                            arr[pos : pos + L][None, :].copy(),
+                        )
+                    )
+                    self._accept_stations((lay.station,))
+                    pos += L
+                    self._anchored = True
+                    continue
+                stats.rejected[self._reason(data, pos, lay, fc)] += 1
+                discarded += 1
+                pos += 1
+                self._lose()
+                continue
+            if b == _TWO and self.replies_enabled:
+                r = self._reply_at(data, pos, n, final)
+                if r is None:  # wait for more bytes
+                    break
+                if r > 0:
+                    pos = r
+                    self._anchored = True
+                    continue
+            # not a possible record start: skip to the next '0' (or '2')
+            nz = data.find(b"0", pos + 1)
+            if self.replies_enabled:
+                n2 = data.find(b"2", pos + 1)
+                if n2 >= 0 and (nz < 0 or n2 < nz):
+                    nz = n2
+            nxt = n if nz < 0 else nz
+            discarded += nxt - pos
+            pos = nxt
+            self._lose()
+        stats.bytes_discarded += discarded
+        for run in runs:
+            run.times = self._times(run.offsets)
+        if pos:
+            del self._buf[:pos]
+            self._base += pos
+            if self._chunks:
+                self._chunks = [c for c in self._chunks if c[1] > self._base]
+        if final and self._buf:
+            # nothing left can become a record
+            self.reset(anchored=True)
+        return runs
+
+    def _lose(self) -> None:
+        if self._anchored:
+            self.stats.resyncs += 1
+        self._anchored = False
+
+    def _header_at(self, data: bytes, p: int) -> bool:
+        b = data[p]
+        if b == _ZERO:
+            return data[p + 1] in self._layouts and _STATUS_OK[data[p + 2]]
+        if b == _TWO and self.replies_enabled:
+            return (data[p + 1] == _SPACE or 0x31 <= data[p + 1] <= 0x34) and data[
+                p + 2
+            ] in _LETTERS
+        return False
+
+    def _reason(self, data: bytes, pos: int, lay: _Layout, fc: int) -> str:
+        if fc == FAIL_IMPLAUSIBLE:
+            return "implausible"
+        L = lay.length
+        end = min(fc, L - 3)
+        for j in range(1, end + 1):
+            if (
+                data[pos + j] == _ZERO
+                and data[pos + j + 1] in self._layouts
+                and _STATUS_OK[data[pos + j + 2]]
+            ):
+                return "truncated"
+        if fc in lay.term_cols:
+            return "terminator"
+        return "malformed"
+
+    def _reply_at(self, data: bytes, pos: int, n: int, final: bool) -> int | None:
+        """Reply starting at ``pos``: its end, 0 if it cannot be one, None to wait."""
+        if pos + 3 > n:
+            return 0 if final else None
+        st = data[pos + 1]
+        if not (st == _SPACE or 0x31 <= st <= 0x34) or data[pos + 2] not in _LETTERS:
+            return 0
+        stop = min(n, pos + MAX_REPLY)
+        k = data.find(b"\r\n", pos + 3, stop)
+        body_end = stop if k < 0 else k
+        for i in range(pos + 3, body_end):
+            if not _PRINTABLE[data[i]]:
+                return 0
+        if k < 0:
+            if stop - pos >= MAX_REPLY or final:
+                return 0
+            return None
+        raw = data[pos : k + 2]
+        self._replies.append(
+            Reply(
+                kind=chr(raw[2]),
+                station=None if st == _SPACE else st - 0x30,
+                body=raw[3:-2].decode("ascii"),
+                raw=raw,
+                t=self._time_of(self._base + pos),
+                offset=self._base + pos,
+            )
+        )
+        self.stats.replies += 1
+        return k + 2
+
+    def _bulk(self, arr: U8, pos: int, n: int, first: _Layout, runs: list[_Run]) -> int:
+        """Validate a run of records in the predicted station order at once.
+
+        Returns the new position (0 if nothing was accepted: the caller checks the
+        candidate alone). Only ever accepts what the one-by-one path would accept.
+        """
+        cycle = self._cycle if first.station in self._cycle else self._order
+        i0 = cycle.index(first.station)
+        slots = [self._layouts[ord(str(s))] for s in cycle[i0:] + cycle[:i0]]
+        period = sum(lay.length for lay in slots)
+        # grow the batch while predictions hold, shrink it when they fail, so a stream whose
+        # station order keeps changing costs no more than checking records one by one
+        k = min((n - pos) // period, self._bulk_rows, max(1, _BULK_BYTES // period))
+        if k < 1 or (k == 1 and len(slots) == 1):
+            return 0
+        R = arr[pos : pos + k * period].reshape(k, period)
+        ns = len(slots)
+        valid = np.zeros((k, ns), bool)
+        checked: list[tuple[F64, int]] = []
+        off = 0
+        for j, lay in enumerate(slots):
+            fail, vals = lay.check(R[:, off : off + lay.length])
+            valid[:, j] = fail == lay.length
+            checked.append((vals, off))
+            off += lay.length
+        flat = valid.reshape(-1)
+        m = int(flat.size if flat.all() else flat.argmin())
+        self._bulk_rows = min(self._bulk_rows * 2, 1 << 16) if m == flat.size else 4
+        if m == 0:
+            return 0
+        rows_full, rem = divmod(m, ns)
+        for j, lay in enumerate(slots):
+            rows = rows_full + (1 if j < rem else 0)
+            if rows == 0:
+                continue
+            vals, off = checked[j]
+            L = lay.length
+            starts = pos + off + period * np.arange(rows, dtype=np.int64)
+            block = R[:rows, off : off + L]
+            runs.append(
+                _Run(lay, starts + self._base, vals[:rows], block[:, 2].copy(), block.copy())
+            )
+        self._accept_stations(slots[i % ns].station for i in range(max(0, m - 2 * ns), m))
+        self._anchored = True
+        return pos + rows_full * period + sum(slots[j].length for j in range(rem))
+
+    def _accept_stations(self, stations: Iterable[int]) -> None:
+        cur = self._cur_cycle
+        for s in stations:
+            if cur and s <= cur[-1]:
+                self._cycle = tuple(cur)
+                cur = [s]
+            else:
+                cur.append(s)
+        self._cur_cycle = cur
+
+    def _time_of(self, offset: int) -> float | None:
+        for start, end, t in self._chunks:
+            if start <= offset < end:
+                return t - (end - 1 - offset) * self.byte_time
+        return None
+
+    def _times(self, offsets: I64) -> F64:
+        if not self._chunks:
+            return np.full(offsets.shape, np.nan)
+        ch = np.array(self._chunks)
+        idx = np.searchsorted(ch[:, 0], offsets, side="right") - 1
+        ok = idx >= 0
+        idx = np.clip(idx, 0, None)
+        t = ch[idx, 2] - (ch[idx, 1] - 1 - offsets) * self.byte_time
+        inside = ok & (offsets < ch[idx, 1])
+        return np.where(inside, t, np.nan)
+
+    def _count(self, runs: list[_Run]) -> None:
+        st = self.stats
+        for r in runs:
+            st.records += len(r.offsets)
+            if (r.errors != _SPACE).any():
+                for e in r.errors[r.errors != _SPACE].tolist():
+                    ch = chr(e)
+                    st.flagged[ch] = st.flagged.get(ch, 0) + 1
+
+    def _records(self, runs: list[_Run]) -> list[Record]:
+        if not runs:
+            return []
+        self._count(runs)
+        out: list[Record] = []
+        for r in runs:
+            k = len(r.offsets)
+            times = r.times.tolist() if r.times is not None else [math.nan] * k
+            fmt = r.layout.fmt
+            station = r.layout.station
+            out.extend(
+                Record(station, _CHR[e], tuple(v), fmt, raw.tobytes(), None if t != t else t, o)
+                for e, v, raw, t, o in zip(
+                    r.errors.tolist(),
+                    r.values.tolist(),
+                    r.raw,
+                    times,
+                    r.offsets.tolist(),
+                    strict=True,
+                )
+            )
+        if len(runs) > 1:
+            out.sort(key=_by_offset)
+        return out
+
+    def _table(self, runs: list[_Run]) -> RecordTable:
+        if not runs:
+            return _empty_table(self.units)
+        self._count(runs)
+        offsets = np.concatenate([r.offsets for r in runs])
+        order = np.argsort(offsets, kind="stable")
+        n = len(offsets)
+        station = np.concatenate(
+            [np.full(len(r.offsets), r.layout.station, np.int8) for r in runs]
+        )[order]
+        errors = np.concatenate([r.errors for r in runs])[order]
+        from fastrak.outputlist import QUANTITY_COUNT
+
+        quantities: dict[str, F64] = {}
+        start = 0
+        for r in runs:
+            k = len(r.offsets)
+            for q, (a, b) in r.layout.fmt._slices.items():
+                if q not in quantities:
+                    quantities[q] = np.full((n, QUANTITY_COUNT[q]), np.nan)
+                quantities[q][start : start + k] = r.values[:, a:b]
+            start += k
+        for q in quantities:
+            quantities[q] = quantities[q][order]
+        offs = offsets[order]
+        times = np.concatenate(
+            [r.times if r.times is not None else np.full(len(r.offsets), np.nan) for r in runs]
+        )[order]
+        return RecordTable(
+            t=times,
+            station=station,
+            error=errors,
+            offset=offs,
+            quantities=quantities,
+            units=self.units,
+        )
+
+
+def _by_offset(r: Record) -> int:
+    return r.offset
+
+
+def decode_bytes(
+    data: bytes,
+    output_list: OutputList
+    | str
+    | Sequence[int]
+    | Mapping[int, OutputList | str | RecordFormat] = (DEFAULT_OUTPUT_LIST),
+    **kwargs: object,
+) -> tuple[list[Record], DecoderStats]:
+    """Decode a complete byte stream: ``(records, stats)``."""
+    dec = Decoder(output_list, **kwargs)  # type: ignore[arg-type]
+    recs = dec.feed(data)
+    recs.extend(dec.flush())
+    return recs, dec.stats
+
+
+# -------------------------------------------------------------------------------------
+# encoding
+
+
+def _fixed(v: float, d: int) -> bytes:
+    if not math.isfinite(v):
+        raise EncodeError(f"value {v!r} is not finite")
+    s = f"{v:7.{d}f}"
+    if len(s) != 7:
+        raise EncodeError(f"value {v!r} does not fit the 7-character field ('{s}')")
+    return s.encode("ascii")
+
+
+def _ext(v: float) -> bytes:
+    if not math.isfinite(v):
+        raise EncodeError(f"value {v!r} is not finite")
+    s = f"{v: .5E} "
+    if len(s) != 13:
+        raise EncodeError(f"value {v!r} does not fit the 13-character extended field ('{s}')")
+    return s.encode("ascii")
+
+
+_F32 = struct.Struct("<f")
+
+
+def encode_record(
+    station: int, values: Sequence[float], fmt: RecordFormat, *, error: str = NO_ERROR
+) -> bytes:
+    """The bytes of a data record: header, then each item of ``fmt.output_list``.
+
+    ``values`` is the flattened value vector (see :class:`fastrak.records.Record`), in the
+    device's units. ASCII numbers are written exactly as the device's ``%7.2f``/``%7.4f``.
+    """
+    if station not in STATIONS:
+        raise EncodeError(f"station must be 1-4; got {station!r}")
+    if len(error) != 1 or not _STATUS_OK[ord(error[0])]:
+        raise EncodeError(f"the error byte must be a space or a letter; got {error!r}")
+    if len(values) != fmt.value_count:
+        raise EncodeError(
+            f"output list {fmt.output_list} needs {fmt.value_count} values; got {len(values)}"
+        )
+    out = bytearray(b"0")
+    out += str(station).encode()
+    out += error.encode()
+    vi = 0
+    first16 = True
+    binary = fmt.format is Format.BINARY
+    for code in fmt.output_list.items:
+        it = ITEMS[code]
+        kind = it.kind(fmt.format)
+        vs = values[vi : vi + it.count]
+        vi += it.count
+        if kind is FieldKind.SPACE:
+            out += b" "
+        elif kind is FieldKind.CRLF:
+            out += b"\r\n"
+        elif kind is FieldKind.FIXED2:
+            for v in vs:
+                out += _fixed(float(v), 2)
+        elif kind is FieldKind.FIXED4:
+            for v in vs:
+                out += _fixed(float(v), 4)
+        elif kind is FieldKind.EXT:
+            for v in vs:
+                out += _ext(float(v))
+        elif kind is FieldKind.FLOAT32:
+            for v in vs:
+                fv = float(v)
+                if not math.isfinite(fv):
+                    raise EncodeError(f"value {v!r} is not finite")
+                try:
+                    out += _F32.pack(fv)
+                except OverflowError:
+                    raise EncodeError(f"value {v!r} overflows a 32-bit float") from None
+        elif kind is FieldKind.BITS16:
+            for v in vs:
+                q = round(float(v) * 8192.0 / it.scale16)
+                if not -8192 <= q <= 8191:
+                    raise EncodeError(
+                        f"value {v!r} is outside the 16-bit range of item {code} (±{it.scale16})"
+                    )
+                u = (q * 4) & 0xFFFF
+                b0 = (u >> 2) & 0x7F
+                if first16:
+                    b0 |= 0x80
+                    first16 = False
+                out += bytes((b0, (u >> 9) & 0x7F))
+        elif kind is FieldKind.STYLUS:
+            s = int(vs[0])
+            if s not in (0, 1):
+                raise EncodeError(f"the stylus switch is 0 or 1; got {vs[0]!r}")
+            out += (b" " if binary else b"") + (b"1" if s else b"0")
+    return bytes(out)
+
+
+# -------------------------------------------------------------------------------------
+# commands (host -> device)
+
+CR = b"\r"
+
+
+class Commands:
+    """Builders for the command bytes the driver sends.
+
+    Single-letter commands take no terminator; the others end with ``terminator`` (CR, as
+    VRPN and VESS send; the device and the emulator also accept LF, CR LF and LF CR).
+    """
+
+    def __init__(self, terminator: bytes = CR) -> None:
+        self.t = terminator
+
+    continuous = b"C"
+    stop = b"c"
+    poll = b"P"
+    status = b"S"
+    reinitialise = b"\x19"  # ^Y
+    suspend = b"\x13"  # ^S (XOFF)
+    resume = b"\x11"  # ^Q (XON)
+
+    @staticmethod
+    def data_format(fmt: Format) -> bytes:
+        return fmt.command
+
+    @staticmethod
+    def units(units: Units) -> bytes:
+        return units.command
+
+    def output_list(self, station: int, ol: OutputList) -> bytes:
+        return f"O{station},{ol}".encode() + self.t
+
+    def read_output_list(self, station: int) -> bytes:
+        return f"O{station}".encode() + self.t
+
+    def station_state(self, station: int, on: bool) -> bytes:
+        return f"l{station},{int(on)}".encode() + self.t
+
+    def read_station_state(self, station: int) -> bytes:
+        return f"l{station}".encode() + self.t
+
+    def hemisphere(self, station: int, x: float, y: float, z: float) -> bytes:
+        return f"H{station},{x:g},{y:g},{z:g}".encode() + self.t
+
+
+# -------------------------------------------------------------------------------------
+# replies (device -> host), used by the emulator
+
+
+def _station_char(station: int | None) -> bytes:
+    return b" " if station is None else str(station).encode()
+
+
+def encode_status(
+    *,
+    station: int | None,
+    fmt: Format,
+    units: Units,
+    continuous: bool,
+    compensation: bool = False,
+    bit_error: int | None = None,
+    sensor_map: str = "1",
+    firmware: str = "3.000",
+    system_id: str = "",
+) -> bytes:
+    """The 55-byte status record (manual pp. 73-74)."""
+    flags = 0x3F0 | (fmt is Format.BINARY) | (units is Units.CM) << 1
+    flags |= compensation << 2 | continuous << 3
+    bit = "   " if bit_error is None else f"{bit_error:3d}"
+    body = f"{flags:3X}{bit} F3{sensor_map[:1]:1}  {firmware[:6]:>6}{system_id[:32]:<32}"
+    out = b"2" + _station_char(station) + b"S" + body.encode("ascii") + b"\r\n"
+    assert len(out) == 55, out
+    return out
+
+
+def encode_station_states(station: int, states: Sequence[bool]) -> bytes:
+    return (
+        b"2"
+        + _station_char(station)
+        + b"l"
+        + "".join("1" if s else "0" for s in states).encode()
+        + b"\r\n"
+    )
+
+
+def encode_output_list_reply(station: int, ol: OutputList) -> bytes:
+    return (
+        b"2"
+        + _station_char(station)
+        + b"O"
+        + "".join(f"{i:2d}" for i in ol.items).encode()
+        + b"\r\n"
+    )
+
+
+def encode_error_reply(
+    command: str, code: int, *, position: int = 1, field: int = 1, station: int = 1
+) -> bytes:
+    """The command-error record (manual p. 94)."""
+    text = "".join(c if 0x20 <= ord(c) < 0x7F else "?" for c in command)[:60]
+    return (
+        f"2 E*ERROR*{text}*ERROR* EC {code}*PS{position:<2d} *FL{field:<2d}*ST{station - 1}".encode(
+            "ascii"
+        )
+        + b"\r\n"
+    )
+
+
+__all__ = [
+    "MAX_REPLY",
+    "REASONS",
+    "Commands",
+    "Decoder",
+    "DecoderStats",
+    "RecordTable",
+    "decode_bytes",
+    "encode_error_reply",
+    "encode_output_list_reply",
+    "encode_record",
+    "encode_station_states",
+    "encode_status",
+]
