@@ -52,7 +52,8 @@ SEG-2 (sum of squared angular velocities):
 * fs)``.
 
 Choosing the SEG-2 threshold: given (:class:`Seg2Params`), automatic from the signal
-(:func:`auto_seg2_threshold`: Otsu's threshold on log10 z, no ground truth needed), or
+(:func:`auto_seg2_threshold`: the rest noise floor, found by splitting log10 z with Otsu's
+method; no ground truth needed), or
 calibrated as the paper did (:func:`calibrate_seg2_threshold`: the threshold with which each
 recording yields about as many segments as its stimulus has repetitions).
 """
