@@ -372,7 +372,7 @@ class Console:
 async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
     from streamprim.publish.publisher import PublisherSettings
     from streamprim.publish.subscriber import SegmentEvent, StatusEvent, Subscriber
-    from streamprim.service.daemon import TrackerJob, serve, stop_on_signals
+    from streamprim.service.daemon import TrackerJob, serve
     from streamprim.service.listeners import PublisherListener
     from streamprim.service.pipeline import Listener, TrackerPipeline, load_model
 
@@ -382,7 +382,7 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
     stop = asyncio.Event()
     with contextlib.ExitStack() as stack:
         work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="streamprim-demo-")))
-        stack.enter_context(stop_on_signals(stop))
+        signals = stack.enter_context(_DemoSignals(stop))
         async with contextlib.AsyncExitStack() as astack:
             broker = await astack.enter_async_context(demo_broker(work, args.broker))
             model = load_model(args.model)
@@ -461,11 +461,8 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
             )
             listeners: list[Listener] = [publisher, probe]  # type: ignore[list-item]
 
-            elapsed = asyncio.Event()
-
             async def timer() -> None:
                 await asyncio.sleep(seconds)
-                elapsed.set()
                 stop.set()
 
             timer_task = asyncio.create_task(timer())
@@ -473,8 +470,7 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
                 await serve([TrackerJob(source, pipeline, listeners)], stop)
             finally:
                 timer_task.cancel()
-            # stopped by Ctrl-C (or SIGTERM), not by the clock nor by the end of the motion
-            result.interrupted = stop.is_set() and not elapsed.is_set()
+            result.interrupted = signals.interrupted
             result.frames = pipeline.counters.frames
             result.serial_faults = pipeline.counters.serial_faults
             result.published = pipeline.counters.segments
@@ -483,7 +479,7 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
             def all_received() -> bool:
                 return len(seen) >= result.published
 
-            await _wait_until(all_received, 10.0)
+            await _wait_until(all_received, 10.0, signals.hurry)
             listener_task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await listener_task
@@ -491,11 +487,49 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
             if result.received:
                 console.say("")
             console.say("Finishing: the arm plays the last segments, the video is written ...")
-            await mirror.finish(len(result.received))
+            await mirror.finish(len(result.received), hurry=signals.hurry)
             result.tracking = mirror.tracking()
             result.video = mirror.video
             result.video_note = video_note or mirror.note
     return result
+
+
+class _DemoSignals:
+    """Ctrl-C (or SIGTERM) once: stop streaming, finish and summarise; twice: skip the
+    finishing (the arm's last segments, delivery waits) and summarise; three times: now."""
+
+    def __init__(self, stop: asyncio.Event) -> None:
+        self.stop = stop
+        self.hurry = asyncio.Event()
+        self.interrupted = False
+        self._installed: list[int] = []
+
+    def _handle(self) -> None:
+        if not self.stop.is_set():
+            self.interrupted = True
+            self.stop.set()
+        elif not self.hurry.is_set():
+            self.interrupted = True
+            self.hurry.set()
+        else:
+            raise KeyboardInterrupt
+
+    def __enter__(self) -> _DemoSignals:
+        import signal
+
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self._handle)
+                self._installed.append(sig)
+            except (NotImplementedError, RuntimeError):  # not the main thread
+                pass
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        loop = asyncio.get_running_loop()
+        for sig in self._installed:
+            loop.remove_signal_handler(sig)
 
 
 def _warm_up(pipeline: Any, model: Any) -> None:
@@ -525,10 +559,13 @@ async def _wait_for(aw: Any, within_s: float, what: str) -> None:
         raise StreamprimError(f"demo: timed out after {within_s:g} s waiting for {what}") from None
 
 
-async def _wait_until(cond: Callable[[], bool], within_s: float) -> bool:
+async def _wait_until(
+    cond: Callable[[], bool], within_s: float, hurry: asyncio.Event | None = None
+) -> bool:
+    """Poll ``cond`` until it holds (True), ``within_s`` passes or ``hurry`` is set (False)."""
     deadline = time.monotonic() + within_s
     while not cond():
-        if time.monotonic() > deadline:
+        if time.monotonic() > deadline or (hurry is not None and hurry.is_set()):
             return False
         await asyncio.sleep(0.02)
     return True
@@ -598,7 +635,9 @@ class DemoMirror:
             ready.cancel()
             raise SimulationError("the mirror did not start within 30 s")
 
-    async def finish(self, segments: int, within_s: float = 20.0) -> None:
+    async def finish(
+        self, segments: int, within_s: float = 20.0, hurry: asyncio.Event | None = None
+    ) -> None:
         """Let the arm play ``segments`` segments to their end, then stop and close the video."""
         p = self.player
 
@@ -606,7 +645,7 @@ class DemoMirror:
             return bool(p.counters.played >= segments and p.now >= p.busy_until)
 
         if p is not None:
-            await _wait_until(played, within_s)
+            await _wait_until(played, within_s, hurry)
         await self.stop()
 
     async def stop(self) -> None:
