@@ -11,48 +11,20 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from test_sim_support import small_model, strokes
+
 from streamprim.errors import ModelError
 from streamprim.messages import SegmentMessage
 from streamprim.primitives.classify import classify_angles
-from streamprim.primitives.filtering import causal
 from streamprim.primitives.model import PrimitiveModel
 from streamprim.primitives.reconstruction import trajectory_from_message
-from streamprim.primitives.training import cut_segments
-from streamprim.primitives.vectors import vectorise
 from streamprim.sim.mirror import MirrorPlayer
 from streamprim.sim.simulator import Execution
-
-FS = 30.0
-
-
-def strokes(seed: int, n: int = 8) -> tuple[np.ndarray, np.ndarray]:
-    """Joint angles at 30 Hz: minimum-jerk strokes between random poses, with rests."""
-    rng = np.random.default_rng(seed)
-    lo, hi = np.array([-20.0, -10.0, -60.0, 5.0]), np.array([160.0, 70.0, 60.0, 140.0])
-    pose = np.array([0.0, 5.0, 0.0, 10.0])
-    parts = [np.tile(pose, (15, 1))]
-    for _ in range(n):
-        target = rng.uniform(lo, hi)
-        s = np.linspace(0.0, 1.0, int(rng.uniform(0.6, 1.4) * FS))
-        parts.append(pose + np.outer(s**3 * (10 - 15 * s + 6 * s**2), target - pose))
-        pose = target
-        parts.append(np.tile(pose, (int(rng.uniform(0.2, 0.6) * FS), 1)))
-    a = np.vstack(parts)
-    return np.arange(a.shape[0]) / FS, a + rng.normal(0.0, 0.2, a.shape)
 
 
 @pytest.fixture(scope="module")
 def model() -> PrimitiveModel:
-    """A small model fitted on synthetic strokes through the online filter and segmenter."""
-    m = PrimitiveModel(
-        components=10, clusters=8, known_rule="fixed", known_threshold=50.0, n_init=2
-    )
-    vecs = []
-    for seed in range(12):
-        _, a = strokes(seed)
-        f = causal(a, m.settings.sos())
-        vecs += [vectorise(f[s.start : s.end]) for s in cut_segments(f, m.settings)]
-    return m.fit(np.array(vecs))
+    return small_model()
 
 
 @pytest.fixture(scope="module")
