@@ -691,21 +691,69 @@ class SimulatedTracker:
     open_source: Callable[[], Any]
 
 
+def corpus_motion(seconds: float, *, seed: int = 0, subject: int = 1) -> tuple[Any, list[str]]:
+    """Movements of the synthetic corpus, one stimulus after another, as emulator motion.
+
+    One subject (one arm, one sensor placement, so the IK's calibration holds throughout)
+    imitating stimuli 1, 2, 3, ... until ``seconds`` (plus a margin) are covered; between
+    two recordings the receivers glide for 0.5 s from the last pose to the next first one.
+    Returns the :class:`fastrak.emulator.Motion` and the corpus item names.
+    """
+    import numpy as np
+    from fastrak.emulator import Motion
+
+    from streamprim.corpus import generate_item
+
+    ts: list[Any] = []
+    ps: list[Any] = []
+    names: list[str] = []
+    end = 0.0
+    stimulus = 1
+    while end < seconds + 5.0 and stimulus <= 20:
+        item = generate_item(subject, stimulus, seed=seed)
+        frames = item.recording.frames()
+        t = np.asarray(frames.t, dtype=np.float64)
+        pos = np.asarray(frames.positions, dtype=np.float64)
+        if ts:
+            glide = np.linspace(0.0, 1.0, 16)[1:-1, None, None]
+            ps.append(ps[-1][-1] + glide * (pos[0] - ps[-1][-1]))
+            ts.append(end + 0.5 * glide[:, 0, 0])
+            end += 0.5
+        ts.append(t - t[0] + end)
+        ps.append(pos)
+        end = float(ts[-1][-1]) + float(np.median(np.diff(t)))
+        names.append(item.name)
+        stimulus += 1
+    return Motion(np.concatenate(ts), np.concatenate(ps)), names
+
+
 @contextlib.asynccontextmanager
 async def simulated_tracker(
     work: Path, *, seconds: float, seed: int
 ) -> AsyncIterator[SimulatedTracker]:
-    # development stand-in until the pty emulator lands: a corpus item paced in real time
-    from streamprim.corpus import generate_item
-    from streamprim.service.clock import Pacer
-    from streamprim.service.sources import RecordingSource
+    """The simulated FASTRAK on a pseudo-terminal, in a thread, for the demo's lifetime."""
+    from fastrak.clock import SystemClock
+    from fastrak.emulator import EmulatorConfig, FastrakDevice, PtyEmulator
 
-    item = generate_item(1, 1, seed=seed)
-    yield SimulatedTracker(
-        "recording",
-        f"corpus item {item.name}",
-        lambda: RecordingSource(item.recording, Pacer(1.0), description=item.name),
-    )
+    from streamprim.service.config import TrackerConfig
+    from streamprim.service.sources import open_live_source
+
+    motion, names = await asyncio.to_thread(corpus_motion, seconds, seed=seed)
+    clock = SystemClock()
+    config = EmulatorConfig(stations=4, baud=115200, loop=True, seed=seed)
+    device = FastrakDevice(motion, config, start=clock.now())
+    link = work / "fastrak"
+    emulator = PtyEmulator(device, link=link, clock=clock).start()
+    try:
+        listing = ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")
+        yield SimulatedTracker(
+            str(emulator.path),
+            f"simulated FASTRAK on {emulator.path} (4 receivers, 115200 baud, 120 Hz "
+            f"cycle), playing corpus subject 1: {listing}",
+            lambda: open_live_source(TrackerConfig(id=DEMO_TRACKER, port=str(link))),
+        )
+    finally:
+        await asyncio.to_thread(emulator.stop)
 
 
 # ---------------------------------------------------------------------------- the command
