@@ -326,3 +326,21 @@ def test_mirror_takes_its_model_from_the_retained_card(
     assert proc.returncode == 1
     assert "sp-feedfeedfeed" in proc.stderr
     assert "--model" in proc.stderr
+
+
+@pytest.mark.broker
+def test_ctrl_c_stops_the_mirror_cleanly(mosquitto: Mosquitto, model_file: Path) -> None:
+    import signal
+
+    mirror = _mirror(mosquitto, "arm10", "--model", str(model_file))
+    try:
+        _wait_ready(mirror)
+        mirror.send_signal(signal.SIGINT)
+        _, err = mirror.communicate(timeout=30)
+    finally:
+        if mirror.poll() is None:
+            mirror.kill()
+            mirror.wait()
+    assert mirror.returncode == 0, err
+    assert "mirrored 0 segments of tracker arm10" in err
+    assert "Traceback" not in err

@@ -26,6 +26,7 @@ import asyncio
 import contextlib
 import json
 import os
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -124,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
         AnglesLog,
         FrameWorker,
         MirrorOutputs,
+        MirrorPlayer,
         MirrorSettings,
         PlayedSegment,
         run_mirror,
@@ -188,17 +190,39 @@ def run(args: argparse.Namespace) -> int:
                 flush=True,
             )
 
-    player = asyncio.run(
-        run_mirror(
-            cfg.broker,
-            settings,
-            model=model,
-            model_candidates=candidates,
-            make_outputs=make_outputs,
-            on_ready=ready,
-            on_played=played,
-        )
-    )
+    async def main() -> MirrorPlayer | None:
+        # Ctrl-C (or SIGTERM) ends the run cleanly: the video is finished and the summary
+        # printed; a second Ctrl-C interrupts at once.
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+
+        def on_signal(sig: signal.Signals) -> None:
+            stop.set()
+            loop.remove_signal_handler(sig)
+            if sig == signal.SIGINT:
+                print("stopping (Ctrl-C again to interrupt)", file=sys.stderr, flush=True)
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, on_signal, sig)
+        try:
+            return await run_mirror(
+                cfg.broker,
+                settings,
+                model=model,
+                model_candidates=candidates,
+                make_outputs=make_outputs,
+                on_ready=ready,
+                on_played=played,
+                stop=stop,
+            )
+        finally:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.remove_signal_handler(sig)
+
+    player = asyncio.run(main())
+    if player is None:
+        print("stopped before any segment could be played", file=sys.stderr)
+        return 0
     c = player.counters
     summary = {
         "summary": {

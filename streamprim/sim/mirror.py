@@ -418,14 +418,16 @@ async def run_mirror(
     make_outputs: Callable[[ArmSimulator], MirrorOutputs],
     on_ready: Callable[[MirrorPlayer], None] | None = None,
     on_played: Callable[[PlayedSegment], None] | None = None,
-) -> MirrorPlayer:
-    """Subscribe to the tracker's segments and play them until ``seconds``/``count``.
+    stop: asyncio.Event | None = None,
+) -> MirrorPlayer | None:
+    """Subscribe to the tracker's segments and play them until ``seconds``/``count``/``stop``.
 
     ``model``: the model to use (from ``--model``), or None to take the one that the
     tracker's retained model card names, from ``model_candidates``. A card that names
     another model than ``model`` is an error. ``on_ready`` is called once subscribed and
-    playing; ``on_played`` as each segment finishes playing. Returns the player (its
-    ``played`` list and ``counters``).
+    playing; ``on_played`` as each segment finishes playing. ``stop``: set it to end the
+    run (Ctrl-C in the command line). Returns the player (its ``played`` list and
+    ``counters``), or None when stopped before the model was known.
     """
     from streamprim.publish.subscriber import ModelEvent, SegmentEvent, Subscriber
 
@@ -461,6 +463,9 @@ async def run_mirror(
                 "tracker's model with --model"
             )
 
+    def stopped() -> bool:
+        return stop is not None and stop.is_set()
+
     player: MirrorPlayer | None = None
     outputs: MirrorOutputs | None = None
     try:
@@ -470,7 +475,9 @@ async def run_mirror(
             deadline = time.monotonic() + settings.model_wait_s
             card: dict[str, Any] | None = None
             while card is None and (left := deadline - time.monotonic()) > 0:
-                ev = await next_event(left)
+                if stopped():
+                    return None
+                ev = await next_event(min(left, 0.1))
                 if isinstance(ev, ModelEvent):
                     card = ev.card
                 elif isinstance(ev, SegmentEvent):
@@ -484,6 +491,8 @@ async def run_mirror(
             model = resolve_model_from_card(card, model_candidates)
         else:
             while not sub.subscribed.is_set():
+                if stopped():
+                    return None
                 ev = await next_event(0.05)
                 if isinstance(ev, ModelEvent):
                     check_card(ev.card, model.model_id)
@@ -509,7 +518,7 @@ async def run_mirror(
             on_ready(player)
         reported = 0
         stop_at = None if settings.seconds is None else wall0 + settings.seconds
-        while stop_at is None or time.monotonic() < stop_at:
+        while (stop_at is None or time.monotonic() < stop_at) and not stopped():
             ev = await next_event(settings.tick_s)
             while ev is not None:
                 if isinstance(ev, SegmentEvent):
