@@ -26,6 +26,7 @@ A capture cut short (the recorder killed mid-write) reads up to its last complet
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import json
 import math
@@ -37,7 +38,12 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO
 
-from fastrak.errors import CaptureError
+import numpy as np
+from numpy.typing import NDArray
+
+from fastrak.codec import Decoder, DecoderStats, RecordTable
+from fastrak.errors import CaptureError, FastrakError
+from fastrak.outputlist import Format, OutputList, RecordFormat, Units
 
 MAGIC = b"FASTRAK-CAPTURE 1\n"
 CHUNK = struct.Struct("<dIB")
@@ -171,14 +177,139 @@ class CaptureWriter:
         self.close()
 
 
+# -------------------------------------------------------------------------------------
+# decoding a whole capture
+
+PLAIN_DUMP_RATE_HZ = 120.0
+
+
+@dataclass
+class DecodedCapture:
+    """A capture decoded: the records as columns, the counters, the settings used.
+
+    ``table.t`` is seconds from the first record: from the read times when the capture has
+    them (``timed``), else from the 120 Hz tick count (see :func:`decode_capture`);
+    ``t0`` the monotonic read time of the first record (NaN for a plain dump).
+    """
+
+    table: RecordTable
+    stats: DecoderStats
+    formats: dict[int, RecordFormat]
+    timed: bool
+    capture: Capture
+    t0: float = math.nan
+
+
+def settings_from_metadata(meta: dict[str, Any]) -> dict[str, Any]:
+    """The decoder settings a capture's JSON header records (empty for a plain dump)."""
+    out: dict[str, Any] = {}
+    try:
+        if "format" in meta:
+            out["format"] = Format(meta["format"])
+        if "units" in meta:
+            out["units"] = Units.parse(str(meta["units"]))
+        if "output_lists" in meta:
+            out["output_lists"] = {
+                int(k): OutputList.parse(str(v)) for k, v in dict(meta["output_lists"]).items()
+            }
+        if "stations" in meta:
+            out["stations"] = tuple(int(s) for s in meta["stations"])
+        if "baud" in meta:
+            out["baud"] = int(meta["baud"])
+    except (ValueError, TypeError, FastrakError) as exc:
+        raise CaptureError(f"capture header has an unusable setting: {exc}") from exc
+    return out
+
+
+def decode_capture(
+    capture: Capture | str | os.PathLike[str],
+    *,
+    output_list: OutputList | str | None = None,
+    format: Format | None = None,
+    units: Units | None = None,
+    stations: tuple[int, ...] | None = None,
+) -> DecodedCapture:
+    """Decode every received byte of a capture (or plain dump) into a :class:`RecordTable`.
+
+    Settings given here override those in the capture's header; a plain dump without them
+    is taken as the power-up defaults (ASCII, inches, ``2,4,1``). Without ``stations`` (and
+    none in the header) the stations are found in a first pass and the stream decoded
+    again with exactly those, so a station digit inside garbage does not count as a
+    rejected record.
+
+    Times: a capture made by :class:`CaptureWriter` has each read's time, and each record
+    gets the time of its first byte (back-dated from the read by the baud rate) minus the
+    first record's (made non-decreasing). A plain dump has none; then record ``i`` is put at
+    tick ``k_i / 120`` s, ``k`` counting one tick per record plus, where bytes were
+    discarded before a record, ``ceil(discarded / record length)`` ticks for the records
+    they were, so damage leaves a gap rather than shifting what follows.
+    """
+    cap = capture if isinstance(capture, Capture) else read_capture(capture)
+    meta = settings_from_metadata(cap.metadata)
+    fmt: Format = format or meta.get("format", Format.ASCII)
+    un: Units = units or meta.get("units", Units.INCHES)
+    lists: OutputList | dict[int, OutputList]
+    if output_list is not None:
+        lists = (
+            output_list if isinstance(output_list, OutputList) else OutputList.parse(output_list)
+        )
+    else:
+        lists = meta.get("output_lists", OutputList((2, 4, 1)))
+    st: tuple[int, ...] | None = stations or meta.get("stations")
+    baud = int(meta.get("baud", 115200))
+    chunks = list(cap.received())
+    timed = bool(chunks) and all(math.isfinite(c.t) for c in chunks)
+
+    def run(only: tuple[int, ...] | None) -> tuple[RecordTable, DecoderStats, Decoder]:
+        if isinstance(lists, dict):
+            use = {s: lists[s] for s in (only or tuple(lists)) if s in lists}
+            dec = Decoder(use, format=fmt, units=un, byte_time=10.0 / baud)
+        else:
+            dec = Decoder(lists, format=fmt, units=un, stations=only, byte_time=10.0 / baud)
+        parts = [dec.feed_table(c.data, c.t if timed else None) for c in chunks]
+        parts.append(dec.flush_table())
+        return RecordTable.concatenate(parts, dec.units), dec.stats, dec
+
+    table, stats, dec = run(st)
+    if st is None and len(table):
+        seen = tuple(int(s) for s in np.unique(table.station))
+        if seen != tuple(dec.formats):
+            table, stats, dec = run(seen)
+    t0 = math.nan
+    if len(table):
+        if timed:
+            t = np.maximum.accumulate(table.t)
+            t0 = float(t[0])
+            table = dataclasses.replace(table, t=t - t0)
+        else:
+            table = dataclasses.replace(table, t=_tick_times(table, dec))
+    return DecodedCapture(table, stats, dict(dec.formats), timed, cap, t0)
+
+
+def _tick_times(table: RecordTable, dec: Decoder) -> NDArray[np.float64]:
+    lengths = np.array([dec.formats[int(s)].length for s in table.station], np.int64)
+    off = table.offset
+    expected = np.empty_like(off)
+    expected[0] = off[0]
+    expected[1:] = off[:-1] + lengths[:-1]
+    lost = -(-np.maximum(off - expected, 0) // lengths)  # ceil(discarded / length)
+    ticks = np.cumsum(1 + lost) - 1
+    out: NDArray[np.float64] = ticks / PLAIN_DUMP_RATE_HZ
+    return out
+
+
 __all__ = [
     "CHUNK",
     "MAGIC",
+    "PLAIN_DUMP_RATE_HZ",
     "RX",
     "TX",
     "Capture",
     "CaptureWriter",
     "Chunk",
+    "DecodedCapture",
+    "decode_capture",
     "parse_capture",
     "read_capture",
+    "settings_from_metadata",
 ]

@@ -241,6 +241,9 @@ class _Layout:
         assert col == L
         assert vi == V
         self.term_cols = frozenset(term)
+        # without a CR LF at the end, a binary record is framed only by its header and
+        # length: the decoder then waits for the next header before trusting it
+        self.weak = fmt.format is Format.BINARY and not fmt.output_list.terminated
         self.allowed_flat = allowed.reshape(-1)
         self.col_base = (np.arange(L, dtype=np.intp) * 256)[None, :]
         ip = np.intp
@@ -502,8 +505,9 @@ class Decoder:
         Stations whose records are accepted (default 1-4); headers naming others are noise.
     confirm:
         Require, after discarded bytes, that the next header follows a candidate before
-        accepting it. Default: on for binary (where a float can look like a header), off for
-        ASCII (where the byte-exact field check already rules out a false frame).
+        accepting it (and always, for binary lists that do not end in CR LF). Default: on
+        for binary (where a float can look like a header), off for ASCII (where the
+        byte-exact field check already rules out a false frame).
     byte_time:
         Seconds one byte takes on the line (10 / baud); used to back-date a record's time to
         its first byte within a chunk. 0 gives every record its chunk's read time.
@@ -680,7 +684,7 @@ class Decoder:
                 fail, vals = lay.check(arr[pos : pos + L][None, :])
                 fc = int(fail[0])
                 if fc == L:
-                    if self.confirm and not self._anchored:
+                    if self.confirm and (lay.weak or not self._anchored):
                         nxt = pos + L
                         if nxt + 3 > n:
                             if not final:
@@ -829,7 +833,9 @@ class Decoder:
         flat = valid.reshape(-1)
         m = int(flat.size if flat.all() else flat.argmin())
         self._bulk_rows = min(self._bulk_rows * 2, 1 << 16) if m == flat.size else 4
-        if m == 0:
+        if self.confirm and any(lay.weak for lay in slots):
+            m -= 1  # the last one waits for the next header (checked one by one)
+        if m <= 0:
             return 0
         rows_full, rem = divmod(m, ns)
         for j, lay in enumerate(slots):

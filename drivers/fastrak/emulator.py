@@ -7,9 +7,10 @@ it with a :class:`~fastrak.clock.VirtualClock` and never sleep.
 
 What it does, as the real unit does (see ``docs/fastrak.md``):
 
-* one 120 Hz measurement cycle shared by the active receivers; in continuous mode (``C``)
-  the records of each cycle go out in station order, and when the baud rate cannot carry
-  them the solutions that do not fit are dropped silently, the station order kept;
+* one 120 Hz measurement cycle shared by the active receivers (one receiver a tick, so
+  each of n stations updates at 120/n Hz); in continuous mode (``C``) each tick's record
+  goes out in station order, and when the baud rate cannot carry it (the previous record
+  is still on the line) the solution is dropped silently, the station order kept;
 * the commands the public drivers send, with CR, LF, CR LF or LF CR terminators (single
   letters need none; stray terminators are ignored): ``C c P F f U u S O l H X o D d W T``,
   ``^Y`` (a reset during which it neither listens nor talks), ``^S``/``^Q`` flow control;
@@ -78,11 +79,12 @@ F64 = NDArray[np.float64]
 class Motion:
     """What the receivers do: positions (and orientations) of each station over time.
 
-    ``t``: ``(n,)`` seconds, increasing; ``positions``: ``(n, s, 3)`` cm in the transmitter
-    frame; ``orientation``: ``(n, s, 3)`` azimuth/elevation/roll degrees or ``(n, s, 4)``
-    scalar-first quaternions, or None (the receivers keep the identity attitude).
-    The device samples it at each cycle, interpolating linearly (positions) and by
-    normalised linear interpolation (attitudes).
+    ``t``: ``(n,)`` seconds, increasing, shared by the stations, or ``(n, s)``: each
+    station's own sample times (as in a recording, where the stations are measured in
+    turn); ``positions``: ``(n, s, 3)`` cm in the transmitter frame; ``orientation``:
+    ``(n, s, 3)`` azimuth/elevation/roll degrees or ``(n, s, 4)`` scalar-first quaternions,
+    or None (the receivers keep the identity attitude). The device samples it at each tick,
+    interpolating linearly (positions) and by normalised linear interpolation (attitudes).
     """
 
     t: F64
@@ -92,40 +94,54 @@ class Motion:
     def __post_init__(self) -> None:
         t = np.asarray(self.t, np.float64)
         p = np.asarray(self.positions, np.float64)
-        if t.ndim != 1 or t.size < 1:
-            raise MotionError(f"motion t must have shape (n,) with n >= 1; got {t.shape}")
-        if p.ndim != 3 or p.shape[0] != t.size or p.shape[2] != 3 or not 1 <= p.shape[1] <= 4:
+        if p.ndim != 3 or p.shape[2] != 3 or not 1 <= p.shape[1] <= 4 or p.shape[0] < 1:
             raise MotionError(
-                f"motion positions must have shape ({t.size}, s, 3) with s in 1..4; got {p.shape}"
+                f"motion positions must have shape (n, s, 3) with n >= 1, s in 1..4; got {p.shape}"
             )
-        if t.size > 1 and not (np.diff(t) > 0).all():
-            i = int(np.flatnonzero(np.diff(t) <= 0)[0])
-            raise MotionError(f"motion t must increase; t[{i}]={t[i]!r}, t[{i + 1}]={t[i + 1]!r}")
+        n, s = p.shape[:2]
+        if t.shape not in ((n,), (n, s)):
+            raise MotionError(f"motion t must have shape ({n},) or ({n}, {s}); got {t.shape}")
+        tt = t.reshape(n, -1)
+        if not np.isfinite(tt).all():
+            raise MotionError("motion t must be finite")
+        d = np.diff(tt, axis=0)
+        if n > 1 and not (d > 0).all():
+            i = int(np.flatnonzero((d <= 0).any(axis=1))[0])
+            raise MotionError(
+                f"motion t must increase; sample {i + 1} is not after sample {i} "
+                f"({tt[i].tolist()} -> {tt[i + 1].tolist()})"
+            )
         if not np.isfinite(p).all():
             i = int(np.flatnonzero(~np.isfinite(p).all(axis=(1, 2)))[0])
             raise MotionError(f"motion positions must be finite; sample {i} is not")
-        q: F64 | None = None
         if self.orientation is not None:
             o = np.asarray(self.orientation, np.float64)
-            if o.shape[:2] != p.shape[:2] or o.shape[2] not in (3, 4):
+            if o.shape[:2] != p.shape[:2] or o.ndim != 3 or o.shape[2] not in (3, 4):
                 raise MotionError(
-                    f"motion orientation must have shape {(*p.shape[:2], 3)} (Euler degrees) "
-                    f"or {(*p.shape[:2], 4)} (quaternion); got {o.shape}"
+                    f"motion orientation must have shape {(n, s, 3)} (Euler degrees) "
+                    f"or {(n, s, 4)} (quaternion); got {o.shape}"
                 )
             if not np.isfinite(o).all():
                 raise MotionError("motion orientation must be finite")
-            q = euler_to_quaternion(o) if o.shape[2] == 3 else _normalise(o)
+            q = euler_to_quaternion(o) if o.shape[2] == 3 else o.copy()
+            norm = np.linalg.norm(q, axis=-1)
+            if (norm < 1e-6).any():
+                raise MotionError("motion quaternions must not be zero")
+            q = q / norm[..., None]
         else:
-            q = np.zeros((*p.shape[:2], 4))
+            q = np.zeros((n, s, 4))
             q[..., 0] = 1.0
         # make consecutive quaternions agree in sign so interpolation takes the short way
-        flip = np.cumprod(np.where((q[1:] * q[:-1]).sum(-1) < 0, -1.0, 1.0), axis=0)
-        q[1:] *= flip[..., None]
+        if n > 1:
+            flip = np.cumprod(np.where((q[1:] * q[:-1]).sum(-1) < 0, -1.0, 1.0), axis=0)
+            q[1:] *= flip[..., None]
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "positions", p)
         object.__setattr__(self, "_quat", q)
-        dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0 / 120
-        object.__setattr__(self, "period", float(t[-1] - t[0]) + dt)
+        object.__setattr__(self, "_tt", np.broadcast_to(tt, (n, s)))
+        t0 = tt[:, 0]
+        dt = float(np.median(np.diff(t0))) if n > 1 else 1.0 / 120
+        object.__setattr__(self, "period", float(t0[-1] - t0[0]) + dt)
 
     @property
     def stations(self) -> int:
@@ -137,30 +153,47 @@ class Motion:
         q: F64 = self._quat  # type: ignore[attr-defined]
         return q
 
+    @property
+    def duration(self) -> float:
+        """Length of one pass through the motion, s (to the wrap when looping)."""
+        p: float = self.period  # type: ignore[attr-defined]
+        return p
+
     def sample(self, t: float, *, loop: bool = True) -> tuple[F64, F64]:
-        """Positions ``(s, 3)`` cm and quaternions ``(s, 4)`` at motion time ``t`` (s)."""
-        ts = self.t
-        t0 = float(ts[0])
-        if loop:
-            period: float = self.period  # type: ignore[attr-defined]
-            t = t0 + math.fmod(t - t0, period) if t >= t0 else t0
-        if ts.size == 1 or t <= t0:
-            return self.positions[0], self.quaternions[0]
-        if t >= ts[-1]:
-            if loop:
+        """Positions ``(s, 3)`` cm and quaternions ``(s, 4)`` at motion time ``t`` (s),
+        ``t`` counted from the first sample. Past the end the motion wraps (``loop``) or
+        holds its last sample."""
+        tt: F64 = self._tt  # type: ignore[attr-defined]
+        n, s = self.positions.shape[:2]
+        t0 = float(tt[0, 0])
+        period = self.duration
+        tm = t0 + (math.fmod(t, period) if loop and t > 0 else max(t, 0.0))
+        pos = np.empty((s, 3))
+        quat = np.empty((s, 4))
+        P, Q = self.positions, self.quaternions
+        for k in range(s):
+            ts = tt[:, k]
+            if n == 1 or tm <= ts[0]:
+                pos[k], quat[k] = P[0, k], Q[0, k]
+                continue
+            if tm >= ts[-1]:
+                if not loop:
+                    pos[k], quat[k] = P[-1, k], Q[-1, k]
+                    continue
                 # between the last sample and the wrap: blend towards the first
-                w = (t - float(ts[-1])) / (self.period - (float(ts[-1]) - t0))  # type: ignore[attr-defined]
-                p = (1 - w) * self.positions[-1] + w * self.positions[0]
-                q = (1 - w) * self.quaternions[-1] + w * _align(
-                    self.quaternions[0], self.quaternions[-1]
-                )
-                return p, _normalise(q)
-            return self.positions[-1], self.quaternions[-1]
-        i = int(np.searchsorted(ts, t, side="right")) - 1
-        w = (t - ts[i]) / (ts[i + 1] - ts[i])
-        p = (1 - w) * self.positions[i] + w * self.positions[i + 1]
-        q = (1 - w) * self.quaternions[i] + w * self.quaternions[i + 1]
-        return p, _normalise(q)
+                span = max(ts[0] + period - ts[-1], 1e-9)
+                w = min(1.0, (tm - ts[-1]) / span)
+                a, b = P[-1, k], P[0, k]
+                qa = Q[-1, k]
+                qb = Q[0, k] if float(Q[0, k] @ qa) >= 0 else -Q[0, k]
+            else:
+                i = int(np.searchsorted(ts, tm, side="right")) - 1
+                w = (tm - ts[i]) / (ts[i + 1] - ts[i])
+                a, b, qa, qb = P[i, k], P[i + 1, k], Q[i, k], Q[i + 1, k]
+            pos[k] = (1 - w) * a + w * b
+            qq = (1 - w) * qa + w * qb
+            quat[k] = qq / np.linalg.norm(qq)
+        return pos, quat
 
     @classmethod
     def still(cls, positions: ArrayLike) -> Motion:
@@ -189,16 +222,6 @@ class Motion:
         eul[..., 1] = 20 * np.cos(w * t)[:, None]
         eul[..., 2] = 45 * np.sin(2 * w * t)[:, None]
         return cls(t, pos, eul)
-
-
-def _normalise(q: F64) -> F64:
-    out: F64 = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return out
-
-
-def _align(q: F64, ref: F64) -> F64:
-    out: F64 = np.where(((q * ref).sum(-1) < 0)[..., None], -q, q)
-    return out
 
 
 # -------------------------------------------------------------------------------------
@@ -493,6 +516,10 @@ class FastrakDevice:
         return t < self.resetting_until or t < self.hung_until
 
     def _cycle(self, tc: float) -> None:
+        """One 8.33 ms tick: the receivers are measured in turn, one per tick, so each of n
+        active stations updates at 120/n Hz. The record goes out if the line is free;
+        otherwise the solution is discarded and the same receiver is measured again at the
+        next tick, so the order 1, 2, ..., n is kept and every station slows down alike."""
         self._run_scheduled(tc)
         self._solution_t = tc
         if self._mute(tc) or not self.continuous or self.suspended:
@@ -500,21 +527,12 @@ class FastrakDevice:
         act = self.active
         if not act:
             return
-        n = len(act)
-        sent = 0
-        bt = self.byte_time
-        for i in range(n):
-            s = act[(self._pointer + i) % n]
-            L = self.record_format(s).length
-            # a record goes out if the UART is idle, or if it still fits in this cycle;
-            # otherwise this cycle's remaining solutions are dropped, the order kept
-            if self._tx_free <= tc or self._tx_free + L * bt <= tc + self.period:
-                self._emit(s, tc)
-                sent += 1
-            else:
-                break
-        self.solutions_dropped += n - sent
-        self._pointer = (self._pointer + sent) % n
+        s = act[self._pointer % len(act)]
+        if self._tx_free > tc + 1e-9:
+            self.solutions_dropped += 1
+            return
+        self._emit(s, tc)
+        self._pointer = (self._pointer + 1) % len(act)
 
     def _run_scheduled(self, tc: float) -> None:
         while self._scheduled and (self._scheduled[0].at or 0.0) <= tc - self.start:

@@ -101,9 +101,10 @@ def open_port(
 class FastrakConfig:
     """How to reach and set up the tracker. Times in seconds.
 
-    The default (binary, ``2,1``: position and CR LF, 17 bytes a record, cm) is what
-    carries four receivers at the full 30 Hz each over 115,200 baud; ASCII ``2,4,1``
-    (47 bytes) fits only two records a cycle there (see :func:`baud_budget`).
+    The default output is ASCII ``2,1`` (position, CR LF: 26 bytes, 27 % of a 115,200-baud
+    line at 120 records/s) in cm: the positions are all the arm model needs, and ASCII
+    framing is checked byte for byte. Any record up to 96 bytes fits at 115,200 baud; at
+    lower rates see :func:`baud_budget`.
     """
 
     port: str
@@ -112,7 +113,7 @@ class FastrakConfig:
     output_list: OutputList | Mapping[int, OutputList] = field(
         default_factory=lambda: OutputList((2, 1))
     )
-    format: Format = Format.BINARY
+    format: Format = Format.ASCII
     units: Units = Units.CM
     continuous: bool = True
     watchdog_s: float = 0.5
@@ -164,12 +165,12 @@ class FastrakConfig:
 def baud_budget(
     formats: Mapping[int, RecordFormat], baudrate: int, rate_hz: float = 120.0
 ) -> float:
-    """Fraction of the line one cycle of records needs (> 1: the device drops solutions).
+    """Fraction of the line the records need (> 1: the device drops solutions).
 
-    Each byte takes 10 bits (8N1); the records of all active stations must go out within
-    one 1/120 s cycle.
+    The device measures one receiver per 1/120 s tick and sends its record; each byte takes
+    10 bits (8N1), so the longest record must go out within one tick.
     """
-    bits = sum(f.length for f in formats.values()) * 10
+    bits = max(f.length for f in formats.values()) * 10
     return bits * rate_hz / baudrate
 
 
@@ -434,7 +435,7 @@ class _Core:
         )
         if share > 1:
             log.warning(
-                "one cycle of records needs %.0f%% of the line at %d baud: the tracker will "
+                "a record needs %.0f%% of a 1/120 s tick at %d baud: the tracker will "
                 "drop solutions (each station below %.0f Hz); use binary output, a shorter "
                 "output list or a faster baud rate",
                 100 * share,
