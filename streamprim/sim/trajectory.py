@@ -93,10 +93,13 @@ class _SplinedPiece:
         self.velocity = self.spline.derivative()
         self.offset = offset  # (4,) step removed by the blend: held pose - piece start
         self.blend_s = blend_s
+        self._end: tuple[float, FloatArray] | None = None  # (t_cut, pose) cache
 
     def end_pose(self) -> FloatArray:
-        a, _ = self.evaluate(np.array([self.t_cut]))
-        return np.asarray(a[0], dtype=np.float64)
+        if self._end is None or self._end[0] != self.t_cut:
+            a, _ = self.evaluate(np.array([self.t_cut]))
+            self._end = (self.t_cut, np.asarray(a[0], dtype=np.float64))
+        return self._end[1].copy()
 
     def evaluate(self, t: FloatArray) -> tuple[FloatArray, FloatArray]:
         a = np.asarray(self.spline(t), dtype=np.float64)
@@ -200,7 +203,11 @@ class DesiredTimeline:
         first = self._pieces[0]
         before = tt < first.t_start
         angles[before] = self._initial if self._initial is not None else first.piece.angles[0]
-        for i, p in enumerate(self._pieces):
+        # only the pieces that can cover [t0, t1]: the one active at t0 and those after it
+        lo = max(bisect_right(self._starts, float(tt[0])) - 1, 0) if n else 0
+        hi = bisect_right(self._starts, float(tt[-1])) if n else 0
+        for i in range(lo, hi):
+            p = self._pieces[i]
             nxt = self._pieces[i + 1].t_start if i + 1 < len(self._pieces) else np.inf
             active = (tt >= p.t_start) & (tt <= p.t_cut) & (tt < nxt)
             if np.any(active):
