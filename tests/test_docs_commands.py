@@ -19,6 +19,7 @@ block, whatever its marker, must parse with the real command-line parser, so a r
 in the docs fails here. The README's Quick start block (which creates a virtual
 environment and installs from the package index) is checked that way and by
 tests/test_demo.py, which runs its first command's ``streamprim demo``; CI runs its second.
+Likewise a block of nothing but ``streamprim demo`` commands is left to tests/test_demo.py.
 """
 
 from __future__ import annotations
@@ -69,7 +70,11 @@ class Block:
 
     @property
     def runs(self) -> bool:
-        return self.is_shell and not (set(self.markers) & NOT_RUN) and not self.is_quick_start
+        if not self.is_shell or set(self.markers) & NOT_RUN or self.is_quick_start:
+            return False
+        # `streamprim demo` is run (and its output checked) by tests/test_demo.py
+        commands = streamprim_commands(self.text)
+        return not (commands and all(c[:1] == ["demo"] for c in commands))
 
     @property
     def background(self) -> bool:
