@@ -695,36 +695,33 @@ def corpus_motion(seconds: float, *, seed: int = 0, subject: int = 1) -> tuple[A
     """Movements of the synthetic corpus, one stimulus after another, as emulator motion.
 
     One subject (one arm, one sensor placement, so the IK's calibration holds throughout)
-    imitating stimuli 1, 2, 3, ... until ``seconds`` (plus a margin) are covered; between
-    two recordings the receivers glide for 0.5 s from the last pose to the next first one.
+    imitating stimuli 1, 2, 3, ... back to back, as `streamprim emulate` plays them, but
+    only as many as cover ``seconds`` (plus a margin): each takes a while to generate.
     Returns the :class:`fastrak.emulator.Motion` and the corpus item names.
     """
     import numpy as np
     from fastrak.emulator import Motion
 
+    from streamprim.cli.emulate import motion_from_recording
     from streamprim.corpus import generate_item
 
     ts: list[Any] = []
     ps: list[Any] = []
+    qs: list[Any] = []
     names: list[str] = []
-    end = 0.0
-    stimulus = 1
-    while end < seconds + 5.0 and stimulus <= 20:
+    offset = 0.0
+    for stimulus in range(1, 21):
+        if offset > seconds + 5.0:
+            break
         item = generate_item(subject, stimulus, seed=seed)
-        frames = item.recording.frames()
-        t = np.asarray(frames.t, dtype=np.float64)
-        pos = np.asarray(frames.positions, dtype=np.float64)
-        if ts:
-            glide = np.linspace(0.0, 1.0, 16)[1:-1, None, None]
-            ps.append(ps[-1][-1] + glide * (pos[0] - ps[-1][-1]))
-            ts.append(end + 0.5 * glide[:, 0, 0])
-            end += 0.5
-        ts.append(t - t[0] + end)
-        ps.append(pos)
-        end = float(ts[-1][-1]) + float(np.median(np.diff(t)))
+        m = motion_from_recording(item.recording, 4)
+        t = np.asarray(m.t, np.float64)
+        ts.append(t + offset)
+        ps.append(m.positions)
+        qs.append(m.quaternions)
         names.append(item.name)
-        stimulus += 1
-    return Motion(np.concatenate(ts), np.concatenate(ps)), names
+        offset = float(np.max(ts[-1][-1])) + 1.0 / 30
+    return Motion(np.concatenate(ts), np.concatenate(ps), np.concatenate(qs)), names
 
 
 @contextlib.asynccontextmanager
