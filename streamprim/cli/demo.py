@@ -585,6 +585,7 @@ class DemoMirror:
         self.parts: list[Any] = []
         self.player: Any = None
         self.ready = asyncio.Event()
+        self.stopping = asyncio.Event()
         self.task: asyncio.Task[Any] | None = None
 
     async def start(self) -> None:
@@ -623,6 +624,7 @@ class DemoMirror:
                 model_candidates=[],
                 make_outputs=make_outputs,
                 on_ready=on_ready,
+                stop=self.stopping,
             ),
             name="demo-mirror",
         )
@@ -649,13 +651,12 @@ class DemoMirror:
         await self.stop()
 
     async def stop(self) -> None:
-        if self.task is not None and not self.task.done():
-            self.task.cancel()
-            # closing the video writer joins its thread: rendering may still be catching up
-            with contextlib.suppress(asyncio.CancelledError):
-                await self.task
-        if self.task is not None and self.task.done() and not self.task.cancelled():
-            self.task.result()
+        """End the mirror; the video is complete when this returns."""
+        if self.task is None:
+            return
+        self.stopping.set()
+        # closing the video writer joins its thread: rendering may still be catching up
+        await self.task
 
     def tracking(self) -> dict[str, Any] | None:
         from streamprim.sim.simulator import Execution
