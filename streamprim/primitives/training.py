@@ -22,6 +22,7 @@ were given in, and every random choice takes the seed.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
 import re
@@ -392,7 +393,7 @@ def resolve_settings(
                 f"SEG-2 threshold {threshold!r}: expected a number, 'calibrate' or 'auto'"
             ) from exc
         how = "given"
-    params2 = asdict(Seg2Params(value, durations.min_duration_s, durations.max_duration_s))
+    params2 = asdict(dataclasses.replace(durations, threshold=value))
     log.info("SEG-2 threshold %.6g (deg/s)^2 (%s)", value, how)
     return OnlineSettings(
         fs, b.filter_order, b.filter_cutoff, b.filter_causal, "seg2", params2, how
