@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 
 
 def recording_angles(
-    rec: Recording, calibration: Calibration | None = None, *, calibration_s: float = 5.0
+    rec: Recording, calibration: Calibration | None = None, *, calibration_s: float = 10.0
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``(t (n,), angles (n, 4) deg)`` of a recording, exactly as the online path computes
     them (:class:`streamprim.stages.ik.OnlineIK`: functional calibration on the first

@@ -72,7 +72,18 @@ GEOMETRY_PRIOR_SD_CM = 5.0
 """Standard deviation (cm) of the weak prior that holds each sensor offset and the upper-arm
 length near the (scaled) default placement where the movement does not determine them."""
 
-MIN_SPREAD_CM = 1.5
+RADIUS_PRIOR_SD_CM = 1.0
+"""Standard deviation (cm) of the prior that each sensor sits the limb's radius from the bone
+axis (the default placement's skin offsets: 4.5, 3.5, 2.5, 1.5 cm), whichever side it is on.
+With little elbow flexion in the calibration window the hinge axis is poorly pinned and a
+tilt of the arm's frame trades against the sensors' offsets along it; this resolves it."""
+
+MAX_SHOULDER_SD_CM = 1.0
+"""Calibration fails when the fit leaves the shoulder centre more uncertain than this (cm,
+posterior standard deviation in its worst direction): the arm did not turn at the shoulder
+(a still arm on a swaying body moves sensor 1 too, but locates nothing)."""
+
+MIN_SPREAD_CM = 0.8
 """Sensor 1 must move at least this much (RMS, cm) for the shoulder to be found."""
 
 RING_CANDIDATES = 8
@@ -129,8 +140,9 @@ class Calibration:
     default placement). ``body_rotation``: rows are the body axes (forward, right, down)
     written in transmitter coordinates, so ``body = body_rotation @ (p - shoulder)``;
     identity when the subject faces the transmitter's +X. ``tracking``: shoulder sway.
-    ``method``, ``frames``, ``duration_s``, ``residual_cm``: how it was obtained (the RMS
-    sensor fit residual in cm).
+    ``method``, ``frames``, ``duration_s``, ``residual_cm``, ``shoulder_sd_cm``: how it was
+    obtained (the RMS sensor fit residual, and how uncertain the shoulder centre was left:
+    posterior sd in its worst direction, both cm).
     """
 
     shoulder_cm: tuple[float, float, float]
@@ -141,6 +153,7 @@ class Calibration:
     frames: int = 0
     duration_s: float = 0.0
     residual_cm: float | None = None
+    shoulder_sd_cm: float | None = None
 
     def __post_init__(self) -> None:
         sh = np.asarray(self.shoulder_cm, dtype=np.float64)
@@ -157,9 +170,11 @@ class Calibration:
                 f"body_rotation must be a rotation (orthonormal rows, determinant +1); "
                 f"got {b.tolist()}"
             )
-        # re-orthonormalise what a JSON round trip may have rounded
-        u, _, vt = np.linalg.svd(b)
-        b = u @ vt
+        # re-orthonormalise a matrix written with few digits (an exact one is kept as given,
+        # so save/load round-trips exactly)
+        if np.max(np.abs(b @ b.T - np.eye(3))) > 1e-9:
+            u, _, vt = np.linalg.svd(b)
+            b = u @ vt
         object.__setattr__(
             self, "body_rotation", tuple((float(r[0]), float(r[1]), float(r[2])) for r in b)
         )
@@ -195,6 +210,7 @@ class Calibration:
                 "frames": self.frames,
                 "duration_s": self.duration_s,
                 "residual_cm": self.residual_cm,
+                "shoulder_sd_cm": self.shoulder_sd_cm,
             },
         }
 
@@ -278,6 +294,9 @@ class Calibration:
                 frames=int(fit.get("frames", 0)),
                 duration_s=float(fit.get("duration_s", 0.0)),
                 residual_cm=None if fit.get("residual_cm") is None else float(fit["residual_cm"]),
+                shoulder_sd_cm=(
+                    None if fit.get("shoulder_sd_cm") is None else float(fit["shoulder_sd_cm"])
+                ),
             )
         except KinematicsError as exc:
             raise KinematicsError(f"{source}: {exc}") from exc
@@ -493,10 +512,32 @@ def _skew_batch(v: FloatArray) -> FloatArray:
 
 @dataclass
 class _Prior:
-    """A quadratic prior ``|A x - b|^2`` (rows already scaled by their weight)."""
+    """Priors: linear rows ``|A x - b|^2`` (already weighted) and radial terms
+    ``w^2 (sqrt(x_i^2 + x_j^2) - r0)^2`` (a sensor's distance from its bone's axis)."""
 
     a: FloatArray  # (m, ng)
     b: FloatArray  # (m,)
+    radial: list[tuple[int, int | None, float, float]]  # (index x, index y, r0 cm, weight)
+
+    def residual(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Weighted prior residuals and their Jacobian ``(m + k, ng)`` at ``x``."""
+        rows = [self.a @ x - self.b]
+        jac = [self.a]
+        if self.radial:
+            res = np.empty(len(self.radial))
+            jr = np.zeros((len(self.radial), x.shape[0]))
+            for k, (ix, iy, r0, w) in enumerate(self.radial):
+                vx = float(x[ix])
+                vy = 0.0 if iy is None else float(x[iy])
+                r = math.hypot(vx, vy)
+                res[k] = w * (r - r0)
+                if r > 1e-9:
+                    jr[k, ix] = w * vx / r
+                    if iy is not None:
+                        jr[k, iy] = w * vy / r
+            rows.append(res)
+            jac.append(jr)
+        return np.concatenate(rows), np.vstack(jac)
 
 
 def _bundle_adjust(
@@ -509,14 +550,12 @@ def _bundle_adjust(
     """Levenberg-Marquardt over globals and every frame's pose. Returns the fit and cost."""
     geom = prm.geometry()
     r, er = solve_fixed(p - (w @ prm.knots)[:, None, :], geom)
-    ata = prior.a.T @ prior.a
-    atb = prior.a.T @ prior.b
-    ng = ata.shape[0]
+    ng = prior.a.shape[1]
 
     def cost_of(prm_: _Params, r_: FloatArray, er_: FloatArray) -> float:
         m, _ = prm_.geometry().model_points(er_)
         e = m - _rt_apply(r_, p - (w @ prm_.knots)[:, None, :])
-        dx = prior.a @ prm_.vector() - prior.b
+        dx, _ = prior.residual(prm_.vector())
         return float(np.sum(e * e) + np.sum(dx * dx))
 
     cost = cost_of(prm, r, er)
@@ -530,9 +569,10 @@ def _bundle_adjust(
         hll = jlt @ jl
         hlg = jlt @ jg
         jg2 = jg.reshape(-1, ng)
-        hgg = jg2.T @ jg2 + ata
+        pr, pj = prior.residual(x)
+        hgg = jg2.T @ jg2 + pj.T @ pj
         bl = (jlt @ e[:, :, None])[:, :, 0]
-        bg = jg2.T @ e.reshape(-1) + ata @ x - atb
+        bg = jg2.T @ e.reshape(-1) + pj.T @ pr
         diag_ll = np.einsum("nii->ni", hll)
         improved = False
         for _try in range(8):
@@ -570,9 +610,14 @@ def _bundle_adjust(
 
 
 def _prior(
-    prm0: _Params, knot_dt: FloatArray, tracking: ShoulderTracking, geometry_sd_cm: float
+    prm0: _Params,
+    knot_dt: FloatArray,
+    tracking: ShoulderTracking,
+    geometry_sd_cm: float,
+    radii: FloatArray,
 ) -> _Prior:
-    """Weak priors: the arm at ``prm0`` (sd ``geometry_sd_cm``), the shoulder a random walk."""
+    """Priors: the arm near ``prm0`` (sd ``geometry_sd_cm``), each sensor ``radii[k]`` cm from
+    its bone's axis (sd :data:`RADIUS_PRIOR_SD_CM`), the shoulder a random walk."""
     k = prm0.knots.shape[0]
     ng = 3 * k + _NA
     rows: list[FloatArray] = []
@@ -592,13 +637,48 @@ def _prior(
             row[3 * j + c] = -noise / sd
             rows.append(row)
             rhs.append(0.0)
-    return _Prior(a=np.array(rows), b=np.array(rhs))
+    # each sensor's distance from its bone's axis is about the limb's radius there (skin)
+    a0 = 3 * k
+    w_r = noise / RADIUS_PRIOR_SD_CM
+    radial: list[tuple[int, int | None, float, float]] = [
+        (a0 + 0, a0 + 1, radii[0], w_r),  # sensor 1 (x, y)
+        (a0 + 4, a0 + 5, radii[1], w_r),  # sensor 2
+        (a0 + 7, None, radii[2], w_r),  # sensor 3 (x held at 0 during the fit)
+        (a0 + 9, a0 + 10, radii[3], w_r),  # sensor 4
+    ]
+    return _Prior(a=np.array(rows), b=np.array(rhs), radial=radial)
 
 
 def _expmap(w: FloatArray) -> FloatArray:
     from streamprim.kinematics.inverse import _expmap as ex
 
     return ex(w)
+
+
+def _shoulder_sd(
+    p: FloatArray,
+    w: FloatArray,
+    prm: _Params,
+    prior: _Prior,
+    r: FloatArray,
+    er: FloatArray,
+    sd: float,
+) -> float:
+    """Posterior standard deviation (cm, worst direction) of the shoulder centre at the first
+    frame: how well the movement (and the priors) pinned it down."""
+    _, jl, jg = _ba_system(p, w, prm, r, er)
+    ng = jg.shape[2]
+    _, pj = prior.residual(prm.vector())
+    jlt = np.swapaxes(jl, 1, 2)
+    hll_inv = np.linalg.inv(jlt @ jl + 1e-9 * np.eye(4))
+    hlg = jlt @ jg
+    jg2 = jg.reshape(-1, ng)
+    schur = jg2.T @ jg2 + pj.T @ pj - hlg.reshape(-1, ng).T @ (hll_inv @ hlg).reshape(-1, ng)
+    try:
+        cov = np.linalg.inv(schur)[:3, :3] * sd * sd
+    except np.linalg.LinAlgError:
+        return math.inf
+    return float(math.sqrt(max(float(np.max(np.linalg.eigvalsh(cov))), 0.0)))
 
 
 def _regauge_elbow(fore: FloatArray) -> FloatArray:
@@ -637,6 +717,22 @@ def calibrate(
     is the centre at the first frame. Raises :class:`KinematicsError` when the upper arm
     moved too little to locate the shoulder.
     """
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread: the fit's products are small, threads only contend (10x slower on a
+    # busy 2-core machine), and the result is then the same to the last bit everywhere
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _calibrate(sensors_cm, t, body_rotation, tracking, nominal, iterations)
+
+
+def _calibrate(
+    sensors_cm: ArrayLike,
+    t: ArrayLike | None,
+    body_rotation: tuple[tuple[float, float, float], ...] | None,
+    tracking: ShoulderTracking | None,
+    nominal: Anthropometry | None,
+    iterations: int,
+) -> Calibration:
     p_tr = _check_sensors(sensors_cm)
     n = p_tr.shape[0]
     if n < 10:
@@ -663,6 +759,7 @@ def calibrate(
     w = _hat_weights(tau, knots_t)
     offs = nominal.offsets_array()
     r_nom = float(np.linalg.norm(offs[0]))
+    radii = np.hypot(offs[:, 0], offs[:, 1])
 
     def start(s0: FloatArray, rows: NDArray[np.intp]) -> tuple[_Params, _Prior]:
         r1 = float(np.median(np.linalg.norm(p[rows, 0, :] - s0, axis=1)))
@@ -675,7 +772,7 @@ def calibrate(
             fore=offs[1:] * np.array([1.0, 1.0, scale]),
         )
         prm0.fore[1, 0] = 0.0
-        return prm0, _prior(prm0, np.diff(knots_t), tracking, GEOMETRY_PRIOR_SD_CM)
+        return prm0, _prior(prm0, np.diff(knots_t), tracking, GEOMETRY_PRIOR_SD_CM, radii)
 
     cands = _shoulder_candidates(p[:, 0, :], r_nom)
     all_rows = np.arange(p.shape[0])
@@ -688,14 +785,14 @@ def calibrate(
             ranked.append((cost, prm.knots[0]))
         ranked.sort(key=lambda c: c[0])
         cands = [c[1] for c in ranked[:KEEP_CANDIDATES]]
-    best: tuple[float, _Params, FloatArray, FloatArray] | None = None
+    best: tuple[float, _Params, FloatArray, FloatArray, _Prior] | None = None
     for s0 in cands:
         prm0, prior = start(s0, all_rows)
         prm, r, er, cost = _bundle_adjust(p, w, prm0, prior, iterations)
         if best is None or cost < best[0]:
-            best = (cost, prm, r, er)
+            best = (cost, prm, r, er, prior)
     assert best is not None
-    cost, prm, r, er = best
+    cost, prm, r, er, best_prior = best
     geom = prm.geometry()
     s_t = w @ prm.knots
     m, _ = geom.model_points(er)
@@ -703,6 +800,14 @@ def calibrate(
     dof = max(resid.size - 4 * len(idx) - 3 * n_knots - _NA, 1)
     sd = math.sqrt(float(np.sum(resid**2)) / dof)
     rms = float(np.sqrt(np.mean(np.sum(resid**2, axis=-1))))
+    shoulder_sd = _shoulder_sd(p, w, prm, best_prior, r, er, max(sd, 0.05))
+    if shoulder_sd > MAX_SHOULDER_SD_CM:
+        raise KinematicsError(
+            f"cannot calibrate: the movement does not locate the shoulder (its centre is "
+            f"uncertain by {shoulder_sd:.1f} cm, at most {MAX_SHOULDER_SD_CM} cm allowed): "
+            f"move the whole arm at the shoulder (raise it, swing it) in the first seconds, "
+            f"or give a calibration file"
+        )
     fore = _regauge_elbow(prm.fore)
     o3z = float(fore[1, 2])
     forearm = max(o3z + WRIST_BEYOND_SENSOR3_CM, 1.0)
@@ -725,6 +830,7 @@ def calibrate(
         frames=n,
         duration_s=float(tt[-1] - tt[0]),
         residual_cm=rms,
+        shoulder_sd_cm=shoulder_sd,
     )
 
 

@@ -39,8 +39,12 @@ from streamprim.recordings import Frames, Recording
 
 FloatArray = NDArray[np.float64]
 
-DEFAULT_CALIBRATION_S = 5.0
-"""Seconds of frames buffered for functional calibration when no calibration is given."""
+DEFAULT_CALIBRATION_S = 10.0
+"""Seconds of frames buffered for functional calibration when no calibration is given.
+
+Measured on the synthetic corpus (docs/kinematics.md): 10 s gives ~20 % lower median angle
+errors than 5 s and halves the worst humeral-rotation errors, because the elbow hinge is
+pinned down by how far the elbow flexes in the window; longer helps little."""
 
 DEFAULT_MAX_CALIBRATION_S = 30.0
 """Longest the stage buffers while the arm moves too little to calibrate."""
