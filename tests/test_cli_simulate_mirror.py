@@ -195,7 +195,7 @@ def test_replay_through_mosquitto_is_mirrored_on_the_arm(
         "--count",
         str(n),
         "--speed",
-        "8",
+        "25",
         "--angles",
         str(angles),
         "--json",

@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, Any, TextIO, cast
 import numpy as np
 
 from streamprim import JOINTS
-from streamprim.errors import ModelError, SimulationError
+from streamprim.errors import BrokerError, ModelError, SimulationError
 from streamprim.messages import SegmentMessage
 from streamprim.sim.humanoid import ARM_REST_DEG
 from streamprim.sim.servo import ServoConfig
@@ -490,9 +490,15 @@ async def run_mirror(
                 )
             model = resolve_model_from_card(card, model_candidates)
         else:
+            give_up = None if settings.seconds is None else time.monotonic() + settings.seconds
             while not sub.subscribed.is_set():
                 if stopped():
                     return None
+                if give_up is not None and time.monotonic() > give_up:
+                    raise BrokerError(
+                        f"could not subscribe on {broker.url} within {settings.seconds:g} s "
+                        "(is the broker running?)"
+                    )
                 ev = await next_event(0.05)
                 if isinstance(ev, ModelEvent):
                     check_card(ev.card, model.model_id)
