@@ -74,6 +74,34 @@ _P10 = np.array([10.0**k for k in range(23)])
 
 _BULK_BYTES = 1 << 18
 
+# reply records: the bytes each kind's body may hold (empty: any printable byte)
+_NUMERIC_BODY = frozenset(b" -+.,0123456789E")
+_REPLY_BODY: dict[int, frozenset[int]] = {
+    ord("S"): frozenset(),
+    ord("l"): frozenset(b"01"),
+    ord("O"): frozenset(b" 0123456789"),
+    ord("E"): frozenset(),
+    ord("X"): frozenset(),
+    **{ord(c): _NUMERIC_BODY for c in "AHGrINTevxbBRyQV"},
+}
+_S, _X, _E_KIND = ord("S"), ord("X"), ord("E")
+_ERROR_TAG = b"*ERROR*"
+_HEX = frozenset(b"0123456789ABCDEFabcdef")
+_STATUS_CR = 53  # the status record is 55 bytes: CR at offset 53
+
+
+def _reply_complete(kind: int, data: bytes, a: int, b: int) -> bool:
+    """Whole-body checks once the CR LF is there (``data[a:b]`` is the body)."""
+    n = b - a
+    if kind == ord("l"):
+        return 1 <= n <= 12
+    if kind == ord("O"):
+        return n > 0 and n % 2 == 0 and all(data[k + 1] != _SPACE for k in range(a, b, 2))
+    if kind == _E_KIND:
+        return n >= 7
+    return True
+
+
 MAX_REPLY = 256
 """Longest reply record accepted (the error record echoes the offending command)."""
 
@@ -775,26 +803,54 @@ class Decoder:
         return "malformed"
 
     def _reply_at(self, data: bytes, pos: int, n: int, final: bool) -> int | None:
-        """Reply starting at ``pos``: its end, 0 if it cannot be one, None to wait."""
+        """Reply starting at ``pos``: its end, 0 if it cannot be one, None to wait.
+
+        Each kind has its shape (``S`` exactly 55 bytes with hex flags, ``l`` 0/1 flags,
+        ``O`` 2-digit items, ``E`` starting ``*ERROR*``, the numeric read-backs digits and
+        signs), checked byte by byte as they arrive, so data that merely contains ``2``, a
+        digit and a letter (``...922E+01`` in extended ASCII) is refused at once.
+        """
         if pos + 3 > n:
             return 0 if final else None
         st = data[pos + 1]
-        if not (st == _SPACE or 0x31 <= st <= 0x34) or data[pos + 2] not in _LETTERS:
+        kind = data[pos + 2]
+        if not (st == _SPACE or 0x31 <= st <= 0x34):
             return 0
-        stop = min(n, pos + MAX_REPLY)
-        k = data.find(b"\r\n", pos + 3, stop)
-        body_end = stop if k < 0 else k
-        for i in range(pos + 3, body_end):
-            if not _PRINTABLE[data[i]]:
+        allowed = _REPLY_BODY.get(kind)
+        if allowed is None or (kind == _X and st != _SPACE):
+            return 0
+        is_status = kind == _S
+        limit = pos + (_STATUS_CR if is_status else MAX_REPLY - 2)
+        i = pos + 3
+        while i < n:
+            b = data[i]
+            j = i - pos - 3  # index in the body
+            if b == _CR:
+                if is_status and i != limit:
+                    return 0
+                if i + 1 >= n:
+                    return 0 if final else None
+                if data[i + 1] != _LF or not _reply_complete(kind, data, pos + 3, i):
+                    return 0
+                return self._take_reply(data, pos, i + 2, st, kind)
+            if i >= limit or not _PRINTABLE[b]:
                 return 0
-        if k < 0:
-            if stop - pos >= MAX_REPLY or final:
+            if kind == _E_KIND:
+                if j < 7 and b != _ERROR_TAG[j]:
+                    return 0
+            elif is_status:
+                if j < 3 and b not in _HEX:
+                    return 0
+            elif allowed and b not in allowed:
                 return 0
-            return None
-        raw = data[pos : k + 2]
+            i += 1
+        return 0 if final else None
+
+    def _take_reply(self, data: bytes, pos: int, end: int, st: int, kind: int) -> int:
+        raw = data[pos:end]
         self._replies.append(
             Reply(
-                kind=chr(raw[2]),
+                kind=chr(kind),
                 station=None if st == _SPACE else st - 0x30,
                 body=raw[3:-2].decode("ascii"),
                 raw=raw,
@@ -803,7 +859,7 @@ class Decoder:
             )
         )
         self.stats.replies += 1
-        return k + 2
+        return end
 
     def _bulk(self, arr: U8, pos: int, n: int, first: _Layout, runs: list[_Run]) -> int:
         """Validate a run of records in the predicted station order at once.
