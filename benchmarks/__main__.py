@@ -1,8 +1,10 @@
 """Run the benchmark suite and write ``results.json`` and ``report.md``.
 
 python -m benchmarks --quick            # under two minutes
-python -m benchmarks                    # full mode
+python -m benchmarks                    # full mode (see benchmarks/README.md for how long)
 python -m benchmarks --only fastrak     # benchmarks whose name contains 'fastrak'
+python -m benchmarks --smoke            # tiny sizes: only checks that everything runs
+python -m benchmarks --list             # the benchmarks' names
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ import traceback
 from importlib import metadata
 from pathlib import Path
 from typing import Any
+
+from benchmarks._data import FRESH_ENV, MODE_ENV
 
 HERE = Path(__file__).resolve().parent
 LIBS = (
@@ -62,6 +66,8 @@ def machine() -> dict[str, Any]:
         "libraries": versions,
         "mosquitto": mosq,
         "openblas_coretype": os.environ.get("OPENBLAS_CORETYPE"),
+        # the machine may be shared: the load tells how much the timings can be trusted
+        "load_average_1_5_15": list(os.getloadavg()),
     }
 
 
@@ -74,7 +80,31 @@ def discover() -> dict[str, Any]:
     return found
 
 
+def jsonable(obj: Any) -> Any:
+    """``obj`` as strict JSON values: numpy scalars and arrays to Python, NaN and
+    infinities to None (JSON has neither), keys to strings."""
+    import math
+
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [jsonable(v) for v in obj]
+    if hasattr(obj, "tolist"):  # numpy arrays and scalars
+        return jsonable(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def _load(v: list[float]) -> str:
+    return "/".join(f"{x:.1f}" for x in v)
+
+
 def _fmt(v: Any) -> str:
+    if v is None:
+        return ""
     if isinstance(v, float):
         if v == 0 or 1e-3 <= abs(v) < 1e6:
             return f"{v:.4g}"
@@ -86,9 +116,12 @@ def write_report(out: Path, results: dict[str, Any]) -> None:
     lines = ["# streamprim benchmarks", ""]
     m = results["machine"]
     lines += [
-        f"- mode: {'quick' if results['quick'] else 'full'}; started {results['started']}; "
+        f"- mode: {results['mode']}; started {results['started']}; "
         f"took {results['elapsed_s']:.1f} s",
         f"- machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, {m['platform']}",
+        f"- load average (1, 5, 15 min) at start {_load(m['load_average_1_5_15'])}, at end "
+        f"{_load(results['load_average_at_end'])} (above the core count, other work shared "
+        "the machine and the timings are pessimistic)",
         "- libraries: " + ", ".join(f"{k} {v}" for k, v in m["libraries"].items() if v),
         "- method: each timing is the median of repeated runs after a warm-up "
         "(counts and spread are in results.json); latencies are percentiles over all samples.",
@@ -121,21 +154,45 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ap.add_argument("--quick", action="store_true", help="small sizes, few repeats (< 2 min)")
+    size = ap.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="small sizes, few repeats (< 2 min)")
+    size.add_argument(
+        "--smoke",
+        action="store_true",
+        help="tiny sizes (the test suite's): checks that every benchmark runs; figures "
+        "are meaningless",
+    )
     ap.add_argument("--out", type=Path, default=HERE / "results", help="output folder")
     ap.add_argument(
         "--only", action="append", default=[], help="run benchmarks whose name contains this"
     )
+    ap.add_argument("--fresh", action="store_true", help="ignore the segment cache in OUT/.cache")
+    ap.add_argument("--list", action="store_true", help="print the benchmarks' names and exit")
     args = ap.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    mode = "smoke" if args.smoke else ("quick" if args.quick else "full")
+    # the benchmarks read the mode from here (benchmarks._data.mode()); quick=True for smoke
+    os.environ[MODE_ENV] = mode
+    if args.fresh:
+        os.environ[FRESH_ENV] = "1"
     os.environ.setdefault("MUJOCO_GL", "egl")
     benches = discover()
     if args.only:
         benches = {k: v for k, v in benches.items() if any(s in k for s in args.only)}
+    if args.list:
+        print("\n".join(benches))
+        return 0
+    if not benches:
+        print(f"no benchmark matches {args.only}; try --list", file=sys.stderr)
+        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+    import matplotlib
+
+    matplotlib.use("Agg")  # plots are files; never open a window
     t0 = time.time()
     results: dict[str, Any] = {
         "schema": "streamprim.bench/1",
-        "quick": args.quick,
+        "quick": mode != "full",
+        "mode": mode,
         "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t0)),
         "machine": machine(),
         "benchmarks": {},
@@ -144,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[bench] {name} ...", file=sys.stderr, flush=True)
         t = time.perf_counter()
         try:
-            res = fn(args.quick, args.out)
+            res = fn(mode != "full", args.out)
         except Exception as exc:  # a failing benchmark is reported, the others still run
             traceback.print_exc()
             res = {"error": f"{type(exc).__name__}: {exc}"}
@@ -152,7 +209,9 @@ def main(argv: list[str] | None = None) -> int:
         results["benchmarks"][name] = res
         print(f"[bench] {name} done in {res['elapsed_s']:.1f} s", file=sys.stderr, flush=True)
     results["elapsed_s"] = time.time() - t0
-    (args.out / "results.json").write_text(json.dumps(results, indent=2, allow_nan=True) + "\n")
+    results["load_average_at_end"] = list(os.getloadavg())
+    results = jsonable(results)
+    (args.out / "results.json").write_text(json.dumps(results, indent=2, allow_nan=False) + "\n")
     write_report(args.out, results)
     print(f"wrote {args.out / 'results.json'} and {args.out / 'report.md'}")
     failed = [k for k, v in results["benchmarks"].items() if "error" in v]

@@ -47,3 +47,47 @@ def percentiles(values: list[float], ps: tuple[float, ...] = (50, 90, 99)) -> di
         out[f"p{int(p)}"] = v[k]
     out["n"] = len(v)
     return out
+
+
+def peak_memory_mib(fn: Callable[[], Any]) -> tuple[float, Any]:
+    """Run ``fn`` once under :mod:`tracemalloc`; return (peak MiB allocated during the call,
+    beyond what was allocated before it, and fn's result).
+
+    numpy reports its array buffers to tracemalloc, so this counts the arrays a fit
+    allocates (copies, distance matrices), not the input it was given. Timings are taken
+    in separate runs: tracing slows Python-level allocation.
+    """
+    import gc
+    import tracemalloc
+
+    gc.collect()
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        tracemalloc.reset_peak()
+        res = fn()
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    return (peak - base) / 2**20, res
+
+
+def once(fn: Callable[[], Any]) -> tuple[float, Any]:
+    """Seconds of one call of ``fn`` (for work too long to repeat), and its result."""
+    t0 = time.perf_counter()
+    res = fn()
+    return time.perf_counter() - t0, res
+
+
+def loglog_slope(sizes: list[float], times: list[float]) -> float:
+    """Least-squares slope of log(time) against log(size): 1 is linear, 2 quadratic."""
+    import math
+
+    pts = [(math.log(s), math.log(t)) for s, t in zip(sizes, times, strict=True) if t > 0]
+    if len(pts) < 2:
+        return float("nan")
+    mx = sum(p[0] for p in pts) / len(pts)
+    my = sum(p[1] for p in pts) / len(pts)
+    sxx = sum((p[0] - mx) ** 2 for p in pts)
+    sxy = sum((p[0] - mx) * (p[1] - my) for p in pts)
+    return sxy / sxx if sxx > 0 else float("nan")

@@ -1,0 +1,128 @@
+"""The benchmark suite runs and reports: a smoke run, no timing assertions.
+
+``python -m benchmarks --smoke`` is the quick mode made smaller still (a 2 x 6 corpus, a
+few repeats, seconds of streaming): the figures mean nothing, but every benchmark's code
+runs end to end, through the real stages, the real peers (tslearn, movement-primitives),
+a real Mosquitto and a real MuJoCo, and the report must come out whole.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from streamprim.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# every benchmark the suite must have; the report is keyed by these names
+EXPECTED = {
+    "pipeline_stages",
+    "pipeline_training",
+    "peers_classification",
+    "peers_representation",
+    "peers_rejection",
+    "peers_verdict",
+    "service_replay",
+    "service_latency",
+    "service_detection",
+    "service_capacity",
+    "sim_speed",
+    "sim_render",
+    "sim_tracking",
+}
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, str]:
+    out = tmp_path_factory.mktemp("bench")
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    proc = subprocess.run(
+        [sys.executable, "-m", "benchmarks", "--smoke", "--out", str(out)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert (out / "results.json").is_file(), proc.stderr[-4000:]
+    results = json.loads((out / "results.json").read_text())
+    return out, results, proc.stderr + f"\n(exit {proc.returncode})"
+
+
+@pytest.mark.slow
+@pytest.mark.broker
+@pytest.mark.render
+def test_smoke_run_reports_every_benchmark_without_errors(
+    smoke_run: tuple[Path, dict, str],
+) -> None:
+    out, results, log = smoke_run
+    assert results["schema"] == "streamprim.bench/1"
+    assert results["mode"] == "smoke"
+    names = set(results["benchmarks"])
+    assert names >= EXPECTED, f"missing: {sorted(EXPECTED - names)}"
+    errors = {k: v["error"] for k, v in results["benchmarks"].items() if "error" in v}
+    assert not errors, f"{errors}\n{log[-4000:]}"
+    m = results["machine"]
+    assert m["cores"] >= 1
+    assert m["cpu"]
+    assert m["libraries"]["numpy"]
+    for name, res in results["benchmarks"].items():
+        assert res["elapsed_s"] >= 0, name
+        for fig in res.get("figures", []):
+            assert (out / fig).is_file() and (out / fig).stat().st_size > 1000, (name, fig)
+    report = (out / "report.md").read_text()
+    for name in EXPECTED:
+        assert f"## {name}" in report
+
+    # strict JSON (no NaN or Infinity), for tools that read it
+    def reject(c: str) -> None:
+        raise AssertionError(f"results.json holds {c}")
+
+    json.loads((out / "results.json").read_text(), parse_constant=reject)
+
+
+@pytest.mark.slow
+@pytest.mark.broker
+@pytest.mark.render
+def test_smoke_run_compares_peers_on_the_same_segments(smoke_run: tuple[Path, dict, str]) -> None:
+    _, results, _ = smoke_run
+    b = results["benchmarks"]
+    cls = b["peers_classification"]["methods"]
+    for m in cls.values():
+        assert 0.0 <= m["accuracy"] <= 1.0
+        assert m["us_per_call"] > 0
+    assert any(k.startswith("tslearn DTW") for k in cls)
+    reps = {r["representation"] for r in b["peers_representation"]["table"]}
+    assert {"DCT basis (scipy.fft)", "DMP (movement_primitives)"} <= reps
+    assert any(r.startswith("ProMP") for r in reps)
+    for r in b["peers_rejection"]["table"]:
+        assert 0.0 <= r["roc_auc"] <= 1.0
+    v = b["peers_verdict"]
+    assert v["ahead"] or v["not_ahead"]
+
+
+def test_bench_command_lists_the_suite(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "--list"]) == 0
+    listed = set(capsys.readouterr().out.split())
+    assert listed >= EXPECTED
+
+
+def test_bench_command_without_a_source_tree_says_what_is_needed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import streamprim
+
+    # as after a wheel install: the package sits in site-packages, no benchmarks/ beside it
+    fake = tmp_path / "site-packages" / "streamprim" / "__init__.py"
+    monkeypatch.setattr(streamprim, "__file__", str(fake))
+    monkeypatch.chdir(tmp_path)
+    assert main(["bench", "--quick"]) == 1
+    err = capsys.readouterr().err
+    assert "source tree" in err
+    assert "pip install -e" in err
