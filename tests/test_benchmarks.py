@@ -75,7 +75,8 @@ def test_smoke_run_reports_every_benchmark_without_errors(
     for name, res in results["benchmarks"].items():
         assert res["elapsed_s"] >= 0, name
         for fig in res.get("figures", []):
-            assert (out / fig).is_file() and (out / fig).stat().st_size > 1000, (name, fig)
+            assert (out / fig).is_file(), (name, fig)
+            assert (out / fig).stat().st_size > 1000, (name, fig)
     report = (out / "report.md").read_text()
     for name in EXPECTED:
         assert f"## {name}" in report
