@@ -14,8 +14,8 @@ from streamprim.errors import BrokerError, RecordingError
 from streamprim.messages import SegmentMessage
 from streamprim.publish.broker import BrokerSettings
 from streamprim.publish.publisher import PublisherSettings, TrackerPublisher
+from streamprim.recordings import Frames
 from streamprim.service.pipeline import AnglesChunk, Counters, Listener, TrackerInfo
-from streamprim.service.sources import StationChunk
 
 log = logging.getLogger(__name__)
 
@@ -126,11 +126,11 @@ class PrinterListener(Listener):
 
 
 class RecorderListener(Listener):
-    """Writes the station samples the pipeline received as a CSV recording, as they come.
+    """Writes the complete frames the pipeline received as a CSV recording, as they come.
 
-    The file is the recording contract of :mod:`streamprim.recordings` (times are the
-    samples' device/read times), so ``streamprim classify FILE`` on it gives the segments
-    the live pipeline gave.
+    The file follows the recording contract of :mod:`streamprim.recordings` (the samples'
+    own read times, cm), so ``streamprim classify FILE`` on it runs the same stages on the
+    same frames and gives the segments the live pipeline gave.
     """
 
     def __init__(self, path: Path, *, stations: int = 4, metadata: dict[str, str] | None = None):
@@ -138,6 +138,7 @@ class RecorderListener(Listener):
         self.stations = stations
         self.metadata = dict(metadata or {})
         self._fh: IO[str] | None = None
+        self._wrote_header = False
         self.rows = 0
 
     async def start(self, info: TrackerInfo) -> None:
@@ -148,23 +149,14 @@ class RecorderListener(Listener):
             raise RecordingError(f"cannot write: {exc.strerror or exc}", path=self.path) from exc
         self.metadata.setdefault("tracker", info.tracker)
         self.metadata.setdefault("source", info.source)
-        self._wrote_header = False
+        self.metadata["stations"] = str(self.stations)
 
-    def on_samples(self, chunk: StationChunk) -> None:
-        from streamprim.recordings import Recording, format_recording
+    def on_frames(self, frames: Frames) -> None:
+        from streamprim.recordings import format_recording
 
-        if self._fh is None or len(chunk) == 0:
+        if self._fh is None or len(frames) == 0:
             return
-        rec = Recording(
-            t=chunk.t,
-            station=chunk.station,
-            xyz=chunk.xyz,
-            orientation=chunk.orientation,
-            orientation_kind=None
-            if chunk.orientation is None
-            else ("quaternion" if chunk.orientation.shape[1] == 4 else "euler"),
-            metadata={**self.metadata, "stations": str(self.stations)},
-        )
+        rec = frames.to_recording(self.metadata)
         text = format_recording(rec)
         if self._wrote_header:
             # the same writer, without its header lines: rows only
@@ -174,7 +166,7 @@ class RecorderListener(Listener):
         self._wrote_header = True
         self._fh.write(text)
         self._fh.flush()
-        self.rows += len(chunk)
+        self.rows += len(rec)
 
     async def stop(self) -> None:
         if self._fh is not None:

@@ -22,10 +22,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from streamprim.errors import ConfigError, StreamprimError
+from streamprim.errors import ConfigError, KinematicsError, StreamprimError
 from streamprim.messages import SegmentMessage, validate_tracker_id
 from streamprim.primitives.model import PrimitiveModel
 from streamprim.publish.spool import SeqCounter
+from streamprim.recordings import Frames
 from streamprim.service.sources import Source, StationChunk
 
 log = logging.getLogger(__name__)
@@ -53,6 +54,8 @@ class Counters:
     incomplete_frames: int = 0
     segments: int = 0
     serial_faults: int = 0
+    ik_failures: int = 0
+    rejected_segments: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return {
@@ -61,6 +64,8 @@ class Counters:
             "incomplete_frames": self.incomplete_frames,
             "segments": self.segments,
             "serial_faults": self.serial_faults,
+            "ik_failures": self.ik_failures,
+            "rejected_segments": self.rejected_segments,
         }
 
 
@@ -82,6 +87,7 @@ class StepOutput:
     angles: AnglesChunk | None
     segments: list[SegmentMessage] = field(default_factory=list)
     arrived: float = 0.0
+    frames: Any = None  # the complete frames assembled from the chunk (recordings.Frames)
 
 
 class Listener:
@@ -96,6 +102,10 @@ class Listener:
 
     def on_samples(self, chunk: StationChunk) -> None:
         return None
+
+    def on_frames(self, frames: Frames) -> None:
+        """The complete frames (4 stations each) assembled from a chunk."""
+        return
 
     def on_angles(self, angles: AnglesChunk) -> None:
         return None
@@ -179,6 +189,9 @@ class TrackerPipeline:
         self.source = source
         self.counters = Counters()
         self._wall = wall
+        self.on_closed: Callable[[Any, SegmentMessage], None] | None = None
+        """Called with each closed segment (the SEG-2 ``ClosedSegment``) and its message
+        (for measurements: ``closed_at``, ``reason``)."""
         # the stream's rate for the messages' fs_hz, as batch classify measures it
         # (1 / median frame interval), from the first RATE_FRAMES frames (bounded memory)
         self._rate_t = np.empty(RATE_FRAMES + 1)
@@ -192,7 +205,8 @@ class TrackerPipeline:
         c.incomplete_frames += len(assembled.incomplete)
         c.frames += len(assembled.frames)
         t, raw = self._ik(assembled.frames)
-        return self._downstream(t, raw, chunk.arrived)
+        step = self._downstream(t, raw, chunk.arrived)
+        return StepOutput(step.angles, step.segments, step.arrived, assembled.frames)
 
     def finish(self) -> StepOutput:
         """End of stream: flush the frame assembler, the IK and the segmenter."""
@@ -223,7 +237,15 @@ class TrackerPipeline:
     def _ik(self, frames: Any) -> tuple[FloatArray, FloatArray]:
         if len(frames) == 0:
             return np.zeros(0), np.zeros((0, 4))
-        return self._ik_result(self.ik.process(frames))
+        try:
+            return self._ik_result(self.ik.process(frames))
+        except KinematicsError as exc:
+            # e.g. the arm did not move enough to calibrate: start calibrating afresh rather
+            # than stop the tracker
+            self.counters.ik_failures += 1
+            log.warning("tracker %s: %s; calibrating again", self.tracker, exc)
+            self.ik.reset()
+            return np.zeros(0), np.zeros((0, 4))
 
     @property
     def stream_rate(self) -> float | None:
@@ -247,16 +269,35 @@ class TrackerPipeline:
     def _classify(self, closed: Sequence[Any]) -> list[SegmentMessage]:
         out: list[SegmentMessage] = []
         for seg in closed:
-            msg = self.classifier.classify(
-                seg.t, seg.angles, tracker=self.tracker, seq=self.seq.take()
-            )
-            out.append(replace(msg, detected_at=self._wall()))
+            try:
+                msg = self.classifier.classify(
+                    seg.t,
+                    seg.angles,
+                    tracker=self.tracker,
+                    seq=self.seq.next,
+                    source=self.source,
+                    fs_hz=self.stream_rate,
+                )
+            except StreamprimError as exc:
+                # one odd segment must not stop the tracker; it takes no seq
+                self.counters.rejected_segments += 1
+                log.warning(
+                    "tracker %s: segment at t=%.3f s left out: %s", self.tracker, seg.t_start, exc
+                )
+                continue
+            self.seq.take()
+            msg = replace(msg, detected_at=self._wall())
+            if self.on_closed is not None:
+                self.on_closed(seg, msg)
+            out.append(msg)
         self.counters.segments += len(out)
         return out
 
 
 def dispatch(step: StepOutput, listeners: Sequence[Listener]) -> None:
     for lst in listeners:
+        if step.frames is not None and len(step.frames):
+            lst.on_frames(step.frames)
         if step.angles is not None:
             lst.on_angles(step.angles)
         for msg in step.segments:

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import itertools
 import logging
+import math
 import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -118,3 +119,190 @@ class RecordingSource:
                 xyz=rec.xyz[a:b],
                 orientation=None if rec.orientation is None else rec.orientation[a:b],
             )
+
+
+class CaptureSource(RecordingSource):
+    """Replays a raw capture (``streamprim record``'s format, or a plain byte dump).
+
+    The bytes are decoded with the fastrak codec exactly as ``streamprim decode`` does
+    (flagged records and incomplete frames left out, positions in cm, the read times kept),
+    then paced like a recording.
+    """
+
+    def __init__(self, path: Path, pacer: Pacer, *, stations: int | None = None) -> None:
+        from fastrak.capture import decode_capture
+        from fastrak.errors import FastrakError
+
+        from streamprim.cli.decode import decoded_to_recording
+        from streamprim.errors import RecordingError
+
+        settings: dict[str, object] = {}
+        try:
+            dec = decode_capture(path, **settings)  # type: ignore[arg-type]
+        except FastrakError as exc:
+            raise RecordingError(str(exc), path=path) from exc
+        rec, left = decoded_to_recording(dec, source=str(path))
+        self.rejected = dec.stats.rejected_total
+        if self.rejected or any(left.values()):
+            log.warning(
+                "%s: %d damaged records rejected, %d flagged and %d rows of incomplete frames "
+                "left out",
+                path,
+                self.rejected,
+                left.get("flagged", 0),
+                left.get("incomplete_frames", 0),
+            )
+        super().__init__(rec, pacer, description=str(path))
+
+
+def write_capture_of(rec: Recording, path: Path, *, chunk_records: int = 4) -> None:
+    """Write ``rec`` as a raw capture of ASCII ``2,1`` records in cm (what the live
+    transport asks the device for), ``chunk_records`` records per read (benchmarks)."""
+    from fastrak.capture import CaptureWriter
+    from fastrak.codec import encode_record
+    from fastrak.outputlist import Format, OutputList, RecordFormat, Units
+
+    fmt = RecordFormat(OutputList((2, 1)), Format.ASCII, Units.CM)
+    stations = rec.stations
+    with CaptureWriter(
+        path,
+        {
+            "format": "ascii",
+            "units": "cm",
+            "stations": list(range(1, stations + 1)),
+            "output_lists": {str(s): "2,1" for s in range(1, stations + 1)},
+        },
+    ) as w:
+        xyz = rec.xyz
+        for a in range(0, len(rec), chunk_records):
+            b = min(a + chunk_records, len(rec))
+            data = b"".join(
+                encode_record(int(rec.station[i]), tuple(float(v) for v in xyz[i]), fmt)
+                for i in range(a, b)
+            )
+            w.write(data, float(rec.t[b - 1]))
+
+
+class LiveSource:
+    """A FASTRAK on a serial port (or ``fastrak-sim://`` URL), through the async transport.
+
+    Each read's records become one chunk (station samples in cm, with each record's read
+    time as its time). Records the device flags (an error or BIT letter, e.g. a receiver out
+    of the motion box) are left out and counted as faults, as are records the decoder
+    rejects and every transport fault (watchdog, lost port); faults and recoveries are
+    logged. An unreachable port at start is a :class:`DeviceError`; a port lost later is
+    reopened with backoff by the transport, and the stream goes on.
+    """
+
+    def __init__(
+        self,
+        port: str,
+        *,
+        baud: int = 115200,
+        stations: int = 4,
+        watchdog_s: float = 2.0,
+        tracker: str = "",
+    ) -> None:
+        self.port = port
+        self.baud = baud
+        self.stations = stations
+        self.watchdog_s = watchdog_s
+        self.tracker = tracker
+        self.description = port
+        self.orientation_kind: OrientationKind | None = None
+        self.flagged = 0
+        self.backwards = 0
+        self._faults = 0
+        self._rejected_seen = 0
+        self._last_t = -math.inf
+        self._backwards_logged = -math.inf
+
+    def _on_event(self, ev: object) -> None:
+        kind = getattr(ev, "kind", "")
+        detail = getattr(ev, "detail", "")
+        who = f"tracker {self.tracker}: " if self.tracker else ""
+        if kind in ("watchdog", "port-lost", "reopen-failed", "init-failed"):
+            self._faults += 1
+            log.warning("%s%s on %s: %s", who, kind, self.port, detail)
+        elif kind in ("reopened", "initialised"):
+            log.info("%s%s %s %s", who, kind, self.port, detail)
+        elif kind == "opened":
+            log.info("%sopened %s at %d baud", who, self.port, self.baud)
+
+    def _in_time_order(self, recs: list[Any]) -> list[Any]:
+        # The recording contract and the stages need non-decreasing times; a record whose
+        # read time is earlier than one already passed on (seen after resyncs) is left out
+        # and counted, never allowed to break the stream.
+        out = []
+        for r in recs:
+            if r.t < self._last_t:
+                self.backwards += 1
+                self._faults += 1
+                now = time.monotonic()
+                if now - self._backwards_logged > 60:
+                    self._backwards_logged = now
+                    log.warning(
+                        "tracker %s: record of station %d timed %.1f ms before the previous "
+                        "one; left out (%d so far)",
+                        self.tracker,
+                        r.station,
+                        (self._last_t - r.t) * 1e3,
+                        self.backwards,
+                    )
+                continue
+            self._last_t = r.t
+            out.append(r)
+        return out
+
+    async def chunks(self) -> AsyncIterator[StationChunk]:
+        from fastrak.errors import FastrakError
+        from fastrak.transport import AsyncFastrak, FastrakConfig
+
+        from streamprim.errors import DeviceError
+
+        try:
+            cfg = FastrakConfig(
+                self.port,
+                baudrate=self.baud,
+                stations=tuple(range(1, self.stations + 1)),
+                watchdog_s=self.watchdog_s,
+            )
+            trk = AsyncFastrak(cfg, on_event=self._on_event)
+            await trk.open()
+        except FastrakError as exc:
+            raise DeviceError(f"tracker on {self.port}: {exc}") from exc
+        try:
+            while True:
+                try:
+                    recs = await trk.read()
+                except FastrakError as exc:
+                    raise DeviceError(f"tracker on {self.port}: {exc}") from exc
+                arrived = time.perf_counter()
+                good = [r for r in recs if r.ok and r.t is not None]
+                if len(good) != len(recs):
+                    self.flagged += len(recs) - len(good)
+                    self._faults += len(recs) - len(good)
+                good = self._in_time_order(good)
+                rejected = trk.decoder.stats.rejected_total
+                faults = self._faults + (rejected - self._rejected_seen)
+                self._rejected_seen = rejected
+                self._faults = 0
+                if not good and not faults:
+                    continue
+                t = np.fromiter((r.t for r in good), np.float64, len(good))  # type: ignore[misc]
+                st = np.fromiter((r.station for r in good), np.int8, len(good))
+                xyz = np.array([r.position_cm for r in good], dtype=np.float64).reshape(-1, 3)
+                yield StationChunk(t, st, xyz, arrived=arrived, faults=faults)
+        finally:
+            await trk.close()
+
+
+def open_live_source(tracker: object) -> LiveSource:
+    """The live source of a :class:`~streamprim.service.config.TrackerConfig`."""
+    return LiveSource(
+        tracker.port,  # type: ignore[attr-defined]
+        baud=tracker.baud,  # type: ignore[attr-defined]
+        stations=tracker.stations,  # type: ignore[attr-defined]
+        watchdog_s=tracker.watchdog_s,  # type: ignore[attr-defined]
+        tracker=tracker.id,  # type: ignore[attr-defined]
+    )

@@ -1,0 +1,614 @@
+"""Service figures: end-to-end latency, detection delay, replay throughput, capacity.
+
+Each ``bench_*`` function takes ``(quick, out)`` and returns a dict with a ``summary`` line
+and a ``table`` (the suite's convention, see ``benchmarks/__main__.py``); the measuring
+functions below them return plain dicts and can be called on their own::
+
+    python -c "from benchmarks.bench_service import replay_throughput as f; print(f())"
+
+Latencies are measured on one host clock (``time.perf_counter``, CLOCK_MONOTONIC on Linux):
+from the moment the bytes (or samples) of the record that closes a segment are handed to
+the pipeline, to the moment a subscriber in another process (its own MQTT connection) has received and validated the segment, through a real Mosquitto on loopback.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import resource
+import shutil
+import socket
+import statistics
+import subprocess
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks._timing import percentiles
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def mosquitto() -> Iterator[str]:
+    """A throw-away Mosquitto on a free loopback port; yields its URL."""
+    binary = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
+    work = Path(tempfile.mkdtemp(prefix="bench-mosquitto-"))
+    port = _free_port()
+    conf = work / "mosquitto.conf"
+    conf.write_text(
+        f"listener {port} 127.0.0.1\nallow_anonymous true\nmax_queued_messages 100000\n"
+        "max_connections -1\n"
+    )
+    proc = subprocess.Popen(
+        [binary, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    try:
+        deadline = time.monotonic() + 10
+        while True:
+            try:
+                with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                    break
+            except OSError:
+                if time.monotonic() > deadline or proc.poll() is not None:
+                    raise RuntimeError("mosquitto did not start") from None
+                time.sleep(0.02)
+        yield f"mqtt://127.0.0.1:{port}"
+    finally:
+        proc.terminate()
+        proc.wait(5)
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _corpus(n_subjects: int, n_stimuli: int, seed: int = 11) -> list[Any]:
+    from streamprim.corpus import generate
+
+    return generate(None, subjects=n_subjects, stimuli=n_stimuli, seed=seed)
+
+
+def _model(items: list[Any] | None = None) -> Any:
+    """The shipped default model, or (before one is shipped) a small one trained here."""
+    from streamprim.primitives.model import PrimitiveModel
+
+    try:
+        from streamprim.resources import model_path
+
+        return PrimitiveModel.load(model_path())
+    except Exception:
+        from streamprim.primitives.training import input_from_corpus_item, train
+
+        items = items or _corpus(2, 6)
+        res = train(
+            [input_from_corpus_item(i) for i in items], components=10, clusters=8, tables=False
+        )
+        return res.model
+
+
+def _long_recording(seconds: float, items: list[Any]) -> Any:
+    """Corpus recordings laid end to end (times shifted) to make one long 4-station stream."""
+    from streamprim.recordings import Recording
+
+    parts_t, parts_s, parts_x = [], [], []
+    offset = 0.0
+    total = 0.0
+    i = 0
+    while total < seconds:
+        rec = items[i % len(items)].recording
+        t = rec.t - rec.t[0] + offset
+        parts_t.append(t)
+        parts_s.append(rec.station)
+        parts_x.append(rec.xyz)
+        dur = float(rec.t[-1] - rec.t[0]) + 1.0 / 30
+        offset += dur
+        total += dur
+        i += 1
+    meta = dict(items[0].recording.metadata)
+    return Recording(
+        t=np.concatenate(parts_t),
+        station=np.concatenate(parts_s),
+        xyz=np.concatenate(parts_x),
+        metadata=meta,
+    )
+
+
+_SUBSCRIBER = """
+import asyncio, sys, time
+from streamprim.publish.broker import BrokerSettings
+from streamprim.publish.subscriber import SegmentEvent, Subscriber
+
+async def main():
+    sub = Subscriber(BrokerSettings.from_url(sys.argv[1]), tracker=sys.argv[2],
+                     kinds=("segment",))
+    async for ev in sub.events():
+        if isinstance(ev, SegmentEvent):
+            m = ev.message
+            print(m.tracker, m.seq, repr(ev.received_mono), flush=True)
+        else:
+            print("ready", flush=True)
+
+asyncio.run(main())
+"""
+
+
+class _SubscriberProcess:
+    """A Subscriber in another process (no GIL shared with the pipeline), printing each
+    segment's receipt time on ``time.perf_counter`` (CLOCK_MONOTONIC: one clock for all
+    processes on Linux)."""
+
+    def __init__(self, url: str, tracker: str = "+") -> None:
+        import sys
+
+        self.received: dict[tuple[str, int], float] = {}
+        self.proc = subprocess.Popen([sys.executable, "-c", _SUBSCRIBER, url, tracker],
+                                     stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                     text=True)
+        self.ready = threading.Event()
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+        if not self.ready.wait(20):
+            raise RuntimeError("subscriber did not subscribe")
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            parts = line.split()
+            if parts == ["ready"]:
+                self.ready.set()
+            elif len(parts) == 3:
+                self.received[(parts[0], int(parts[1]))] = float(parts[2])
+
+    def wait_for(self, n: int, timeout: float = 30) -> None:
+        deadline = time.monotonic() + timeout
+        while len(self.received) < n and time.monotonic() < deadline:
+            time.sleep(0.01)
+
+    def close(self) -> None:
+        self.proc.terminate()
+        self.proc.wait(5)
+        self._thread.join(5)
+
+
+# ------------------------------------------------------------------ 1. replay throughput
+
+
+def replay_throughput(seconds: float = 600.0, repeat: int = 3) -> dict[str, Any]:
+    """Replay throughput in multiples of real time for one 30 Hz, 4-station stream.
+
+    From CSV: read + parse the file, then the whole pipeline at ``--speed max`` (no
+    sleeps, 8192-sample chunks). From a raw capture: the same stream encoded as the
+    FASTRAK's ASCII records in a capture file, decoded with the fastrak codec, then the
+    pipeline (only when the driver's capture writer and decoder are available).
+    Also per-stage times for the CSV case, so that the bottleneck is visible.
+    """
+    from streamprim.recordings import write_recording
+    from streamprim.service.clock import Pacer
+    from streamprim.service.listeners import CollectListener
+    from streamprim.service.pipeline import TrackerPipeline, run_tracker
+    from streamprim.service.sources import RecordingSource
+
+    items = _corpus(2, 6)
+    model = _model(items)
+    rec = _long_recording(seconds, items)
+    dur = float(rec.t[-1] - rec.t[0])
+    work = Path(tempfile.mkdtemp(prefix="bench-replay-"))
+    csv = work / "long.csv"
+    write_recording(csv, rec)
+
+    def csv_once() -> tuple[float, int, dict[str, float]]:
+        t0 = time.perf_counter()
+        src = RecordingSource(csv, Pacer(None))
+        t_read = time.perf_counter() - t0
+        pipe = TrackerPipeline("bench", model, stations=src.stations)
+        stage = _instrument(pipe)
+        col = CollectListener()
+        asyncio.run(run_tracker(src, pipe, [col]))
+        total = time.perf_counter() - t0
+        stage["read_csv_s"] = t_read
+        return total, len(col.segments), stage
+
+    runs = [csv_once() for _ in range(repeat)]
+    med = statistics.median(r[0] for r in runs)
+    stages = {k: statistics.median(r[2][k] for r in runs) for k in runs[0][2]}
+    out: dict[str, Any] = {
+        "stream_s": dur,
+        "frames": len(rec) // 4,
+        "segments": runs[0][1],
+        "csv_s": med,
+        "csv_x_realtime": dur / med,
+        "csv_stage_s": stages,
+    }
+    cap = _capture_throughput(rec, model, work, repeat)
+    if cap is not None:
+        out.update(cap)
+        out["capture_x_realtime"] = dur / cap["capture_s"]
+    shutil.rmtree(work, ignore_errors=True)
+    return out
+
+
+def _instrument(pipe: Any) -> dict[str, float]:
+    """Wrap the pipeline's stages to accumulate the time spent in each (s)."""
+    acc: dict[str, float] = {
+        "frames_s": 0.0,
+        "ik_s": 0.0,
+        "filter_s": 0.0,
+        "seg2_s": 0.0,
+        "classify_s": 0.0,
+    }
+
+    def wrap(obj: Any, name: str, key: str) -> None:
+        fn = getattr(obj, name)
+
+        def timed(*a: Any, **k: Any) -> Any:
+            t = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                acc[key] += time.perf_counter() - t
+
+        setattr(obj, name, timed)
+
+    wrap(pipe.frames, "push", "frames_s")
+    wrap(pipe.ik, "process", "ik_s")
+    wrap(pipe.filter, "process", "filter_s")
+    wrap(pipe.seg, "push", "seg2_s")
+    wrap(pipe.classifier, "classify", "classify_s")
+    return acc
+
+
+def _capture_throughput(rec: Any, model: Any, work: Path, repeat: int) -> dict[str, Any] | None:
+    try:
+        from streamprim.service.sources import CaptureSource, write_capture_of
+    except ImportError:
+        return None
+    from streamprim.service.clock import Pacer
+    from streamprim.service.listeners import CollectListener
+    from streamprim.service.pipeline import TrackerPipeline, run_tracker
+
+    path = work / "long.capture"
+    write_capture_of(rec, path)
+
+    def once() -> float:
+        t0 = time.perf_counter()
+        src = CaptureSource(path, Pacer(None))
+        pipe = TrackerPipeline("bench", model, stations=src.stations)
+        asyncio.run(run_tracker(src, pipe, [CollectListener()]))
+        return time.perf_counter() - t0
+
+    return {
+        "capture_s": statistics.median(once() for _ in range(repeat)),
+        "capture_bytes": path.stat().st_size,
+    }
+
+
+# ------------------------------------------------------------- 2. end-to-end latency
+
+
+def end_to_end_latency(
+    url: str | None = None, seconds: float = 120.0, speed: float = 8.0
+) -> dict[str, Any]:
+    """Latency from the closing record's arrival to a subscriber's receipt, loopback.
+
+    One tracker replays a corpus stream frame by frame (each frame's four records handed
+    over together, as a read returns them) at ``speed`` times real time, publishing to a
+    real Mosquitto; a subscriber in another process stamps each segment's receipt. The
+    "arrival" of a segment is when the chunk holding its closing record was handed to the
+    pipeline (``StationChunk.arrived``). Percentiles in ms.
+    """
+    if url is None:
+        with mosquitto() as u:
+            return end_to_end_latency(u, seconds, speed)
+    from streamprim.publish.broker import BrokerSettings
+    from streamprim.publish.publisher import PublisherSettings
+    from streamprim.service.clock import Pacer
+    from streamprim.service.listeners import PublisherListener
+    from streamprim.service.pipeline import TrackerPipeline, run_tracker
+    from streamprim.service.sources import RecordingSource, StationChunk
+
+    items = _corpus(2, 6)
+    model = _model(items)
+    rec = _long_recording(seconds, items)
+    sub = _SubscriberProcess(url, "lat")
+    arrived: dict[int, float] = {}
+
+    class PerFrame(RecordingSource):
+        async def chunks(self):  # type: ignore[no-untyped-def,override]
+            r = self.recording
+            self.pacer.reset()
+            self.pacer.start(float(r.t[0]))
+            for a in range(0, len(r), 4):
+                await self.pacer.wait_until(float(r.t[a + 3]))
+                yield StationChunk(
+                    r.t[a : a + 4],
+                    r.station[a : a + 4],
+                    r.xyz[a : a + 4],
+                    arrived=time.perf_counter(),
+                )
+
+    pipe = TrackerPipeline("lat", model)
+    step_arrival: list[float] = [0.0]
+    orig_push = pipe.push
+
+    def push(chunk: StationChunk) -> Any:
+        step_arrival[0] = chunk.arrived
+        return orig_push(chunk)
+
+    pipe.push = push  # type: ignore[method-assign]
+    pipe.on_closed = lambda seg, msg: arrived.__setitem__(msg.seq, step_arrival[0])
+    broker = BrokerSettings.from_url(url)
+    listener = PublisherListener(
+        broker, PublisherSettings(), pipe.counters, require_connection=True
+    )
+    try:
+        asyncio.run(run_tracker(PerFrame(rec, Pacer(speed)), pipe, [listener]))
+        sub.wait_for(len(arrived))
+    finally:
+        sub.close()
+    lat = [
+        (sub.received[("lat", s)] - t) * 1e3
+        for s, t in arrived.items()
+        if ("lat", s) in sub.received
+    ]
+    return {
+        "segments": len(arrived),
+        "received": len(lat),
+        "speed": speed,
+        "latency_ms": percentiles(lat, (50, 90, 99)),
+        "max_ms": max(lat) if lat else float("nan"),
+    }
+
+
+# ---------------------------------------------------------------- 3. detection delay
+
+
+def detection_delay(subjects: int = 2, stimuli: int = 10) -> dict[str, Any]:
+    """From the true end of each movement (corpus ground truth) to the segment's closing.
+
+    For each true (start, end) the detected segment whose end is nearest (within 0.6 s)
+    is matched. ``filter`` part: detected end - true end (the causal Butterworth delays
+    the rest onset); ``detector`` part: time of the closing sample - detected end (SEG-2
+    closes on the first slow sample after the segment). Processing and delivery add the
+    end-to-end latency on top. Medians and p90 in ms.
+    """
+    from streamprim.service.pipeline import TrackerPipeline
+    from streamprim.service.sources import StationChunk
+
+    items = _corpus(subjects, stimuli, seed=5)
+    model = _model()
+    filt_ms: list[float] = []
+    det_ms: list[float] = []
+    total_ms: list[float] = []
+    matched = missed = 0
+    for it in items:
+        rec = it.recording
+        pipe = TrackerPipeline("dd", model, stations=rec.stations)
+        closed: list[tuple[float, float, str]] = []
+        times: list[np.ndarray] = []
+
+        def keep(seg: Any, msg: Any, closed: list[tuple[float, float, str]] = closed) -> None:
+            closed.append((seg.t_end, float(seg.closed_at), seg.reason))
+
+        pipe.on_closed = keep
+        step = pipe.push(StationChunk(rec.t, rec.station, rec.xyz))
+        if step.angles is not None:
+            times.append(step.angles.t)
+        fin = pipe.finish()
+        if fin.angles is not None:
+            times.append(fin.angles.t)
+        t = np.concatenate(times) if times else np.zeros(0)
+        for _start, end in it.boundaries:
+            cands = [c for c in closed if abs(c[0] - end) < 0.6 and c[2] != "flush"]
+            if not cands or t.size == 0:
+                missed += 1
+                continue
+            t_end, closed_at, _ = min(cands, key=lambda c: abs(c[0] - end))
+            t_close = float(t[min(int(closed_at), t.size - 1)])
+            matched += 1
+            filt_ms.append((t_end - end) * 1e3)
+            det_ms.append((t_close - t_end) * 1e3)
+            total_ms.append((t_close - end) * 1e3)
+
+    def stats(v: list[float]) -> dict[str, float]:
+        return {
+            "median": statistics.median(v) if v else float("nan"),
+            "p90": percentiles(v, (90,))["p90"],
+        }
+
+    return {
+        "movements": matched + missed,
+        "matched": matched,
+        "filter_ms": stats(filt_ms),
+        "detector_ms": stats(det_ms),
+        "total_ms": stats(total_ms),
+    }
+
+
+# ------------------------------------------------------------------- 4. capacity
+
+
+def capacity(
+    trackers: int, url: str | None = None, seconds: float = 20.0, core: int | None = 0
+) -> dict[str, Any]:
+    """``trackers`` concurrent 30 Hz streams in this process (pinned to one core), each with
+    its own pipeline and MQTT connection, paced in real time, frame by frame; a subscriber
+    thread receives every segment. Latency percentiles (ms) from the closing frame's
+    due time to receipt, the fraction of frames late by more than one frame period, and
+    memory per tracker (max RSS growth / trackers, MiB)."""
+    if url is None:
+        with mosquitto() as u:
+            return capacity(trackers, u, seconds, core)
+    from streamprim.publish.broker import BrokerSettings
+    from streamprim.publish.publisher import PublisherSettings
+    from streamprim.service.clock import Pacer
+    from streamprim.service.daemon import TrackerJob, serve
+    from streamprim.service.listeners import PublisherListener
+    from streamprim.service.pipeline import TrackerPipeline
+    from streamprim.service.sources import RecordingSource, StationChunk
+
+    old_aff = os.sched_getaffinity(0) if core is not None else None
+    if core is not None:
+        os.sched_setaffinity(0, {core})
+    try:
+        items = _corpus(2, 6)
+        model = _model(items)
+        rec = _long_recording(seconds, items)
+        sub = _SubscriberProcess(url, "+")
+        rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        arrived: dict[tuple[str, int], float] = {}
+        lateness: list[float] = []
+
+        class Paced(RecordingSource):
+            def __init__(self, r: Any, phase: float) -> None:
+                super().__init__(r, Pacer(1.0))
+                self.phase = phase
+
+            async def chunks(self):  # type: ignore[no-untyped-def,override]
+                r = self.recording
+                await asyncio.sleep(self.phase)  # spread the trackers over a frame period
+                t0, w0 = float(r.t[0]), time.perf_counter()
+                for a in range(0, len(r), 4):
+                    due = w0 + float(r.t[a + 3]) - t0
+                    now = time.perf_counter()
+                    if due > now:
+                        await asyncio.sleep(due - now)
+                    lateness.append(time.perf_counter() - due)
+                    yield StationChunk(
+                        r.t[a : a + 4], r.station[a : a + 4], r.xyz[a : a + 4], arrived=due
+                    )
+
+        broker = BrokerSettings.from_url(url)
+        jobs = []
+        for i in range(trackers):
+            tid = f"cap{i}"
+            pipe = TrackerPipeline(tid, model)
+            cur = [0.0]
+            orig = pipe.push
+
+            def push(chunk: StationChunk, orig: Any = orig, cur: list[float] = cur) -> Any:
+                cur[0] = chunk.arrived
+                return orig(chunk)
+
+            pipe.push = push  # type: ignore[method-assign]
+            pipe.on_closed = lambda seg, msg, cur=cur, tid=tid: arrived.__setitem__(
+                (tid, msg.seq), cur[0]
+            )
+            lst = PublisherListener(
+                broker,
+                PublisherSettings(status_interval_s=30.0),
+                pipe.counters,
+                require_connection=True,
+                connect_within_s=30.0,
+            )
+            jobs.append(TrackerJob(Paced(rec, phase=(i / trackers) / 30.0), pipe, [lst]))
+        t_start = time.perf_counter()
+        asyncio.run(serve(jobs, asyncio.Event()))
+        wall = time.perf_counter() - t_start
+        rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        sub.wait_for(len(arrived), 30)
+        sub.close()
+    finally:
+        if old_aff is not None:
+            os.sched_setaffinity(0, old_aff)
+    lat = [(sub.received[k] - t) * 1e3 for k, t in arrived.items() if k in sub.received]
+    late = sum(1 for x in lateness if x > 1 / 30) / max(1, len(lateness))
+    return {
+        "trackers": trackers,
+        "stream_s": float(rec.t[-1] - rec.t[0]),
+        "wall_s": wall,
+        "segments": len(arrived),
+        "received": len(lat),
+        "latency_ms": percentiles(lat, (50, 99)),
+        "frames_late_fraction": late,
+        "mem_per_tracker_mib": (rss1 - rss0) / 1024 / trackers,
+    }
+
+
+# ------------------------------------------------------------------ suite entry points
+
+
+def bench_service_replay(quick: bool, out: Path) -> dict[str, Any]:
+    r = replay_throughput(seconds=120.0 if quick else 600.0, repeat=1 if quick else 3)
+    st = r["csv_stage_s"]
+    r["summary"] = (
+        f"replay of a {r['stream_s']:.0f} s 30 Hz 4-station stream: "
+        f"{r['csv_x_realtime']:.0f}x real time from CSV"
+        + (f", {r['capture_x_realtime']:.0f}x from a raw capture" if "capture_s" in r else "")
+        + "; per stage (s): "
+        + ", ".join(f"{k} {v:.3f}" for k, v in st.items())
+    )
+    r["table"] = [{"source": "csv", "s": r["csv_s"], "x_realtime": r["csv_x_realtime"]}]
+    if "capture_s" in r:
+        r["table"].append(
+            {"source": "capture", "s": r["capture_s"], "x_realtime": r["capture_x_realtime"]}
+        )
+    return r
+
+
+def bench_service_latency(quick: bool, out: Path) -> dict[str, Any]:
+    r = end_to_end_latency(seconds=40.0 if quick else 150.0)
+    lat = r["latency_ms"]
+    r["summary"] = (
+        f"closing record -> subscriber on loopback Mosquitto: p50 {lat['p50']:.2f} "
+        f"ms, p99 {lat['p99']:.2f} ms over {lat['n']} segments"
+    )
+    r["table"] = [{"p50_ms": lat["p50"], "p90_ms": lat["p90"], "p99_ms": lat["p99"], "n": lat["n"]}]
+    return r
+
+
+def bench_service_detection(quick: bool, out: Path) -> dict[str, Any]:
+    r = detection_delay(subjects=1 if quick else 3, stimuli=6 if quick else 20)
+    r["summary"] = (
+        f"true movement end -> segment closed: median {r['total_ms']['median']:.0f} ms "
+        f"(filter {r['filter_ms']['median']:.0f} ms + detector {r['detector_ms']['median']:.0f}"
+        f" ms) over {r['matched']} of {r['movements']} movements"
+    )
+    r["table"] = [
+        {"part": k.removesuffix("_ms"), **r[k]} for k in ("filter_ms", "detector_ms", "total_ms")
+    ]
+    return r
+
+
+def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
+    sizes = (10, 50) if quick else (25, 50, 100, 200, 400)
+    rows = []
+    for n in sizes:
+        r = capacity(n, seconds=10.0 if quick else 20.0)
+        rows.append(
+            {
+                "trackers": n,
+                "p50_ms": r["latency_ms"]["p50"],
+                "p99_ms": r["latency_ms"]["p99"],
+                "late_frames": r["frames_late_fraction"],
+                "mib_per_tracker": r["mem_per_tracker_mib"],
+                "segments": r["segments"],
+            }
+        )
+        if r["latency_ms"]["p99"] > 10.0:
+            break
+    ok = [row["trackers"] for row in rows if row["p99_ms"] <= 10.0]
+    return {
+        "summary": (
+            f"one process on one core sustains {max(ok) if ok else 0} concurrent 30 Hz "
+            "trackers with p99 latency <= 10 ms (largest size tried that passed)"
+        ),
+        "table": rows,
+    }
+
+
+BENCHMARKS = {
+    "service_replay": bench_service_replay,
+    "service_latency": bench_service_latency,
+    "service_detection": bench_service_detection,
+    "service_capacity": bench_service_capacity,
+}
