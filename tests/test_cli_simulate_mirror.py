@@ -344,3 +344,21 @@ def test_ctrl_c_stops_the_mirror_cleanly(mosquitto: Mosquitto, model_file: Path)
     assert mirror.returncode == 0, err
     assert "mirrored 0 segments of tracker arm10" in err
     assert "Traceback" not in err
+
+
+def test_simulate_reads_a_raw_capture_as_replay_does(
+    recording: Path, model_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from streamprim.recordings import read_recording
+    from streamprim.service.sources import write_capture_of
+
+    raw = tmp_path / "s02-m04.raw"
+    write_capture_of(read_recording(recording), raw)
+    assert main(["simulate", str(raw), "--model", str(model_file), "--json"]) == 0
+    from_raw = json.loads(capsys.readouterr().out)
+    assert main(["simulate", str(recording), "--model", str(model_file), "--json"]) == 0
+    from_csv = json.loads(capsys.readouterr().out)
+    assert [s["cluster"] for s in from_raw["per_segment"]] == [
+        s["cluster"] for s in from_csv["per_segment"]
+    ]
+    assert from_raw["tracking"]["rms_overall_deg"] < 2.0

@@ -124,13 +124,26 @@ def load_model(spec: str | None) -> Any:
     return PrimitiveModel.load(path)
 
 
-def _read(path: Path) -> Any:
+def read_any(path: Path) -> Any:
+    """A CSV recording (``.csv``), or a raw capture decoded as ``streamprim replay`` does."""
     from streamprim.errors import RecordingError
     from streamprim.recordings import read_recording
 
     if not path.is_file():
         raise RecordingError("no such file", path=path)
-    return read_recording(path)
+    if path.suffix.lower() == ".csv":
+        return read_recording(path)
+    from fastrak.capture import decode_capture
+    from fastrak.errors import FastrakError
+
+    from streamprim.cli.decode import decoded_to_recording
+
+    try:
+        dec = decode_capture(path)
+    except FastrakError as exc:
+        raise RecordingError(str(exc), path=path) from exc
+    rec, _ = decoded_to_recording(dec, source=str(path))
+    return rec
 
 
 def _fmt_row(label: str, err: dict[str, Any]) -> str:
@@ -179,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
         from streamprim.sim.render import output_kind
 
         output_kind(args.render)  # a bad suffix fails before the work
-    rec = _read(args.recording)
+    rec = read_any(args.recording)
     model = load_model(args.model)
 
     from streamprim.sim.execute import simulate_recording
