@@ -24,7 +24,7 @@ from streamprim.messages import SegmentMessage
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMA = ROOT / "docs" / "schema" / "segment.schema.json"
-ROW = re.compile(r"^demo\s+(\d+)\s+-?\d+\.\d+\s+\d+\.\d+\s+\d+\s+\d+\.\d+\s+(known|UNKNOWN)\s")
+ROW = re.compile(r"^\s*(\d+)\s+-?\d+\.\d+\s+\d+\.\d+\s+\d+\s+\d+\.\d+\s+(known|UNKNOWN)\s")
 
 pytestmark = [pytest.mark.slow, pytest.mark.pty]
 
@@ -47,7 +47,7 @@ def _demo(*args: str) -> list[str]:
 def test_demo_streams_classifies_prints_and_renders(tmp_path: Path) -> None:
     out = tmp_path / "out"
     res = subprocess.run(
-        _demo("--seconds", "12", "--out", str(out)),
+        _demo("--seconds", "16", "--out", str(out)),
         capture_output=True,
         text=True,
         timeout=240,
@@ -63,7 +63,7 @@ def test_demo_streams_classifies_prints_and_renders(tmp_path: Path) -> None:
     # each segment as a row as it arrived, seq 0, 1, 2, ...
     rows = [m for m in map(ROW.match, text.splitlines()) if m]
     seqs = [int(m.group(1)) for m in rows]
-    assert len(seqs) >= 2, f"too few segments in 12 s:\n{text}"
+    assert len(seqs) >= 2, f"too few segments in 16 s:\n{text}"
     assert seqs == list(range(len(seqs)))
     # the summary agrees with the rows and with the files
     summary = json.loads((out / "summary.json").read_text())

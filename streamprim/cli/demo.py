@@ -213,46 +213,41 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else math.nan
 
 
-class LatencyProbe:
+def make_latency_probe() -> Any:
     """A pipeline listener that notes when the record closing each segment arrived.
 
     The pipeline calls ``on_samples(chunk)`` before it runs the chunk through the stages,
     so when ``on_segment`` follows, the last chunk's ``arrived`` (``time.perf_counter()``
     when its last record's last byte was read) is the arrival of the record that closed
-    the segment. The subscriber's ``received_mono`` is on the same clock.
+    the segment. The subscriber's ``received_mono`` is on the same clock. ``calibrated``
+    (set once the pipeline exists) tells whether the IK had its calibration before the
+    chunk: a segment closed by the chunk that completed it waited for the calibration.
     """
+    from streamprim.service.pipeline import Listener
 
-    def __init__(self, calibrated: Callable[[], bool] = lambda: True) -> None:
-        self._arrived = math.nan
-        self._calibrated = calibrated
-        self._was_calibrated = True
-        self.closed_at: dict[int, float] = {}
-        self.classified_at: dict[int, float] = {}
-        # segments whose closing record was also the one the IK calibration waited for
-        self.with_calibration: set[int] = set()
+    class LatencyProbe(Listener):
+        def __init__(self) -> None:
+            self._arrived = math.nan
+            self.t0 = math.nan  # the first sample's time (device clock, s)
+            self.calibrated: Callable[[], bool] = lambda: True
+            self._was_calibrated = True
+            self.closed_at: dict[int, float] = {}
+            self.classified_at: dict[int, float] = {}
+            self.with_calibration: set[int] = set()
 
-    async def start(self, info: Any) -> None:
-        return None
+        def on_samples(self, chunk: Any) -> None:
+            if math.isnan(self.t0) and len(chunk):
+                self.t0 = float(chunk.t[0])
+            self._arrived = float(chunk.arrived)
+            self._was_calibrated = self.calibrated()
 
-    def on_samples(self, chunk: Any) -> None:
-        self._arrived = float(chunk.arrived)
-        self._was_calibrated = self._calibrated()
+        def on_segment(self, msg: SegmentMessage) -> None:
+            self.closed_at[msg.seq] = self._arrived
+            self.classified_at[msg.seq] = time.perf_counter()
+            if not self._was_calibrated:
+                self.with_calibration.add(msg.seq)
 
-    def on_angles(self, angles: Any) -> None:
-        return None
-
-    def on_segment(self, msg: SegmentMessage) -> None:
-        self.closed_at[msg.seq] = self._arrived
-        self.classified_at[msg.seq] = time.perf_counter()
-        if not self._was_calibrated:
-            self.with_calibration.add(msg.seq)
-
-    def on_fault(self, what: str) -> None:
-        return None
-
-    async def stop(self) -> None:
-        # segments closed by the end of the stream have no closing record
-        return None
+    return LatencyProbe()
 
 
 @dataclass
@@ -359,14 +354,22 @@ class Console:
         self.out.write(text + "\n")
         self.out.flush()
 
-    def segment(self, msg: SegmentMessage, latency_ms: float | None) -> None:
-        from streamprim.service.listeners import TABLE_HEADER, format_row
+    HEADER = (
+        f"{'seq':>4} {'at_s':>7} {'dur_s':>6} {'cluster':>7} {'distance':>9} {'known':<7} "
+        f"{'rms_deg':>7} {'latency_ms':>10}"
+    )
 
+    def segment(self, msg: SegmentMessage, t0: float, latency_ms: float | None) -> None:
+        """One row: ``at_s`` is the segment's start in seconds since the stream began."""
         if not self._header:
-            self.say(f"{TABLE_HEADER} {'latency_ms':>10}")
+            self.say(self.HEADER)
             self._header = True
         lat = f"{latency_ms:>10.1f}" if latency_ms is not None else f"{'-':>10}"
-        self.say(f"{format_row(msg)} {lat}")
+        known = "known" if msg.known else "UNKNOWN"
+        self.say(
+            f"{msg.seq:>4} {msg.t_start - t0:>7.2f} {msg.duration_s:>6.2f} {msg.cluster:>7} "
+            f"{msg.distance:>9.2f} {known:<7} {msg.reconstruction_rms_deg:>7.2f} {lat}"
+        )
 
 
 async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
@@ -378,6 +381,7 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
 
     out: Path = args.out
     seconds = float(args.seconds)
+    started = time.perf_counter()
     video, video_note = _video_path(out, args.video)
     stop = asyncio.Event()
     with contextlib.ExitStack() as stack:
@@ -399,13 +403,8 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
                 f"eigenmovements, k = {model.n_clusters_} primitives)"
             )
             console.say(f"  video     {video if video is not None else video_note}")
-            console.say(
-                f"Streaming {seconds:g} s of corpus movements; each segment appears when the "
-                "subscriber receives it (Ctrl-C ends early).\n"
-            )
-
             # -- the subscriber: prints every segment as it arrives
-            probe = LatencyProbe()  # told about the IK calibration once the pipeline exists
+            probe = make_latency_probe()
             seen: dict[int, Received] = {}
             sub = Subscriber(broker.settings, tracker=DEMO_TRACKER, kinds=("segment", "status"))
             segments_file = (out / "segments.jsonl").open("w", encoding="utf-8")
@@ -432,7 +431,7 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
                             )
                         segments_file.write(msg.to_json() + "\n")
                         segments_file.flush()
-                        console.segment(msg, lat)
+                        console.segment(msg, probe.t0, lat)
                     elif isinstance(ev, StatusEvent) and not ev.retained:
                         log.debug("status: %s", ev.status)
 
@@ -452,14 +451,20 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
                 source=source.description,
             )
             _warm_up(pipeline, model)
-            probe._calibrated = lambda: pipeline.ik.calibration_ is not None
+            probe.calibrated = lambda: pipeline.ik.calibration_ is not None
             publisher = PublisherListener(
                 broker.settings,
                 PublisherSettings(flush_timeout_s=5.0, status_interval_s=2.0),
                 pipeline.counters,
                 require_connection=True,
             )
-            listeners: list[Listener] = [publisher, probe]  # type: ignore[list-item]
+            listeners: list[Listener] = [publisher, probe]
+
+            log.info("demo: parts started in %.1f s", time.perf_counter() - started)
+            console.say(
+                f"Streaming {seconds:g} s of corpus movements; each segment appears when the "
+                "subscriber receives it (Ctrl-C ends early).\n"
+            )
 
             async def timer() -> None:
                 await asyncio.sleep(seconds)
@@ -487,7 +492,9 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
             if result.received:
                 console.say("")
             console.say("Finishing: the arm plays the last segments, the video is written ...")
+            finishing = time.perf_counter()
             await mirror.finish(len(result.received), hurry=signals.hurry)
+            log.info("demo: finishing took %.1f s", time.perf_counter() - finishing)
             result.tracking = mirror.tracking()
             result.video = mirror.video
             result.video_note = video_note or mirror.note
@@ -774,10 +781,12 @@ def print_summary(console: Console, s: dict[str, Any]) -> None:
         f"(last byte of the record that closed a segment -> subscriber; "
         f"{lat['samples']} segments)"
     )
-    for v in lat["with_ik_calibration"]:
+    calib = lat["with_ik_calibration"]
+    if calib:
+        which = "the first segment" if len(calib) == 1 else f"the first {len(calib)} segments"
         console.say(
-            f"                  + {_fmt(v, 'ms')} for the first segment, which waited for "
-            "the arm's calibration (the first seconds of the stream)"
+            f"                  and {', '.join(_fmt(v, 'ms') for v in calib)} for {which}, "
+            "which waited for the arm's calibration (the first seconds of the stream)"
         )
     rec = s["reconstruction_rms_deg"]
     console.say(
