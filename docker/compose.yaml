@@ -74,7 +74,7 @@ services:
     entrypoint: ["sh", "-c"]
     command:
       - >-
-        streamprim emulate --link /tmp/fastrak &
+        streamprim emulate --loop --link /tmp/fastrak &
         while [ ! -e /tmp/fastrak ]; do sleep 0.2; done;
         exec streamprim run --port /tmp/fastrak --broker mqtt://mosquitto:1883 --tracker sim1
     healthcheck:
