@@ -5,8 +5,13 @@ from __future__ import annotations
 import atexit
 import functools
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
 import tempfile
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -48,3 +53,48 @@ def comparable(msg: SegmentMessage | dict[str, Any]) -> dict[str, Any]:
     for k in (*WALL_FIELDS, "source"):
         d.pop(k, None)
     return d
+
+
+class Proc:
+    """A streamprim subprocess whose stdout lines are collected by a thread."""
+
+    def __init__(self, *args: str, env: dict[str, str] | None = None) -> None:
+        full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+        self.p = subprocess.Popen(
+            [sys.executable, "-m", "streamprim", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=full_env,
+        )
+        self.lines: list[str] = []
+        self.err: list[str] = []
+        self._t = threading.Thread(target=self._read, daemon=True)
+        self._t.start()
+        self._te = threading.Thread(target=self._read_err, daemon=True)
+        self._te.start()
+
+    def _read(self) -> None:
+        assert self.p.stdout is not None
+        for line in self.p.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    def _read_err(self) -> None:
+        assert self.p.stderr is not None
+        for line in self.p.stderr:
+            self.err.append(line.rstrip("\n"))
+
+    def wait(self, timeout: float = 20) -> int:
+        rc = self.p.wait(timeout=timeout)
+        self._t.join(5)
+        self._te.join(5)
+        return rc
+
+    def stop(self) -> int:
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGINT)
+        return self.wait()
+
+    @property
+    def stderr(self) -> str:
+        return "\n".join(self.err)

@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 
 import jsonschema
 import pytest
 from conftest import Mosquitto, wait_until
+from service_support import Proc
 
 from streamprim.messages import SegmentMessage
 
@@ -35,51 +34,6 @@ def seg(seq: int, tracker: str = "arm1") -> SegmentMessage:
         model="m",
         segmenter="seg2",
     )
-
-
-class Proc:
-    """A streamprim subprocess whose stdout lines are collected by a thread."""
-
-    def __init__(self, *args: str, env: dict[str, str] | None = None) -> None:
-        full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
-        self.p = subprocess.Popen(
-            [sys.executable, "-m", "streamprim", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=full_env,
-        )
-        self.lines: list[str] = []
-        self.err: list[str] = []
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-        self._te = threading.Thread(target=self._read_err, daemon=True)
-        self._te.start()
-
-    def _read(self) -> None:
-        assert self.p.stdout is not None
-        for line in self.p.stdout:
-            self.lines.append(line.rstrip("\n"))
-
-    def _read_err(self) -> None:
-        assert self.p.stderr is not None
-        for line in self.p.stderr:
-            self.err.append(line.rstrip("\n"))
-
-    def wait(self, timeout: float = 20) -> int:
-        rc = self.p.wait(timeout=timeout)
-        self._t.join(5)
-        self._te.join(5)
-        return rc
-
-    def stop(self) -> int:
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGINT)
-        return self.wait()
-
-    @property
-    def stderr(self) -> str:
-        return "\n".join(self.err)
 
 
 @pytest.fixture
@@ -197,3 +151,69 @@ def test_listen_bad_input_is_a_clear_error(mosquitto: Mosquitto) -> None:
     )
     assert res.returncode == 1
     assert "mqtt:// or mqtts://" in res.stderr
+
+
+@pytest.mark.broker
+def test_run_with_an_unreachable_port_is_a_clear_error(
+    mosquitto: Mosquitto, tmp_path: Path
+) -> None:
+    from service_support import model_path
+
+    missing = tmp_path / "no-such-tty"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "streamprim",
+            "run",
+            "--port",
+            str(missing),
+            "--broker",
+            mosquitto.url,
+            "--model",
+            str(model_path()),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 1
+    assert f"cannot open serial port '{missing}'" in res.stderr
+    assert "Traceback" not in res.stderr
+
+
+@pytest.mark.broker
+def test_run_with_refused_credentials_stops_before_opening_the_port(tmp_path: Path) -> None:
+    from service_support import model_path
+
+    passwd = tmp_path / "passwd"
+    subprocess.run(["mosquitto_passwd", "-c", "-b", str(passwd), "ops", "right"], check=True)
+    broker = Mosquitto(
+        workdir=tmp_path, allow_anonymous=False, extra_conf=f"password_file {passwd}\nuser root\n"
+    )
+    broker.start()
+    try:
+        res = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "streamprim",
+                "run",
+                "--port",
+                str(tmp_path / "tty"),
+                "--broker",
+                f"mqtt://ops@127.0.0.1:{broker.port}",
+                "--model",
+                str(model_path()),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env={**os.environ, "STREAMPRIM_BROKER_PASSWORD": "wrong"},
+        )
+    finally:
+        broker.stop()
+    assert res.returncode == 1
+    assert "refused the credentials of user 'ops'" in res.stderr
+    assert "wrong" not in res.stderr
+    assert "serial port" not in res.stderr  # the port was never opened
