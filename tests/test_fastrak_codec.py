@@ -424,18 +424,22 @@ def test_reply_encoders_and_parsers_agree() -> None:
         return r
 
     st = reply(
-        encode_status(station=2, fmt=Format.BINARY, units=Units.CM, continuous=True,
-                      system_id="lab tracker")
+        encode_status(
+            station=2, fmt=Format.BINARY, units=Units.CM, continuous=True, system_id="lab tracker"
+        )
     )
     s = parse_status(st)
     assert s.binary and s.metric and s.continuous and s.system_id == "lab tracker"
     assert parse_station_states(reply(encode_station_states(1, [True, False, True, True]))) == (
-        True, False, True, True,
+        True,
+        False,
+        True,
+        True,
     )
     assert parse_output_list_reply(reply(b"21O 2 4 1\r\n")) == OutputList((2, 4, 1))
-    assert parse_output_list_reply(reply(encode_output_list_reply(1, OutputList((52, 61, 50))))) == (
-        OutputList((52, 61, 50))
-    )
+    assert parse_output_list_reply(
+        reply(encode_output_list_reply(1, OutputList((52, 61, 50))))
+    ) == (OutputList((52, 61, 50)))
     err = reply(encode_error_reply("O:,40,2,4,1", -1))
     assert err.kind == "E" and "EC -1" in err.body
     with pytest.raises(ReplyError, match="station-state"):

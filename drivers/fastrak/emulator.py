@@ -452,7 +452,8 @@ class FastrakDevice:
         return [s for s in STATIONS if self.on[s]]
 
     def connected(self, now: float) -> bool:
-        """False while the port has vanished (``unplug`` fault)."""
+        """False while the port has vanished (``unplug`` fault) at ``now``."""
+        self._catch_up(now)
         return now >= self.unplugged_until
 
     def record_format(self, station: int) -> RecordFormat:
