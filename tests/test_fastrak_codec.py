@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import struct
 from collections.abc import Callable
 
 import numpy as np
 import pytest
-
 from fastrak.codec import (
     Commands,
     Decoder,
@@ -60,7 +60,7 @@ def odd_chunks(data: bytes) -> list[bytes]:
     rng = np.random.default_rng(7)
     cuts = sorted(set(rng.integers(0, len(data), size=max(1, len(data) // 9)).tolist()))
     edges = [0, *cuts, len(data)]
-    return [data[a:b] for a, b in zip(edges, edges[1:], strict=False) if b > a]
+    return [data[a:b] for a, b in itertools.pairwise(edges) if b > a]
 
 
 ARRIVALS: dict[str, Callable[[bytes], list[bytes]]] = {
@@ -85,7 +85,9 @@ def run(dec: Decoder, pieces: list[bytes]) -> list[Record]:
 
 def test_real_capture_record_decodes_to_its_values() -> None:
     (r,) = decode_bytes(REAL, "0,2,0,0,11,1", units=Units.CM)[0]
-    assert r.station == 1 and r.ok and r.raw == REAL
+    assert r.station == 1
+    assert r.ok
+    assert r.raw == REAL
     assert r.position == (-24.74, 14.23, 16.78)
     assert r.quaternion == (0.5225, -0.7601, -0.2656, 0.2805)
     assert r.position_cm == r.position
@@ -133,7 +135,9 @@ def test_status_record_parses() -> None:
     (rep,) = dec.take_replies()
     st = parse_status(rep)
     assert (st.flags, st.binary, st.metric, st.continuous) == (0x3F0, False, False, False)
-    assert st.bit_error is None and st.id_tag == "F3" and st.firmware == "3.000"
+    assert st.bit_error is None
+    assert st.id_tag == "F3"
+    assert st.firmware == "3.000"
     assert st.system_id.startswith("OutputCompensat")
     assert rep.station == 1
 
@@ -240,7 +244,9 @@ def test_truncated_record_followed_by_a_good_one_is_recovered() -> None:
 def test_stray_byte_before_a_header_costs_one_byte() -> None:
     recs, stats = decode_bytes(REAL + b"3" + REAL, "0,2,0,0,11,1", units=Units.CM)
     assert [r.raw for r in recs] == [REAL, REAL]
-    assert stats.bytes_discarded == 1 and stats.rejected_total == 0 and stats.resyncs == 1
+    assert stats.bytes_discarded == 1
+    assert stats.rejected_total == 0
+    assert stats.resyncs == 1
 
 
 def test_a_header_for_an_unconfigured_station_is_noise() -> None:
@@ -256,7 +262,8 @@ def test_bit_letters_are_kept_and_counted() -> None:
     weak = encode_record(2, [1, 2, 3, 4, 5, 6], rf, error="F")
     recs, stats = decode_bytes(DEFAULT + oob + weak)
     assert [r.error for r in recs] == [" ", "x", "F"]
-    assert recs[1].out_of_motion_box and not recs[1].ok
+    assert recs[1].out_of_motion_box
+    assert not recs[1].ok
     assert stats.flagged == {"x": 1, "F": 1}
 
 
@@ -310,7 +317,8 @@ def test_reset_discards_and_anchors() -> None:
     dec.feed(DEFAULT[:30])
     assert dec.pending == 30
     dec.reset()
-    assert dec.pending == 0 and dec.stats.bytes_discarded == 30
+    assert dec.pending == 0
+    assert dec.stats.bytes_discarded == 30
     assert dec.feed(DEFAULT)[0].raw == DEFAULT
 
 
@@ -364,7 +372,8 @@ ALL_LISTS = [
 def test_every_item_round_trips(ol: str, fmt: Format) -> None:
     data = _stream(fmt, ol, 12)
     recs, stats = decode_bytes(data, ol, format=fmt, units=Units.CM)
-    assert len(recs) == 12 and stats.bytes_discarded == 0
+    assert len(recs) == 12
+    assert stats.bytes_discarded == 0
     assert b"".join(r.raw for r in recs) == data
     assert all(r.encode() == r.raw for r in recs)
 
@@ -385,7 +394,8 @@ def test_extended_and_16_bit_fields() -> None:
     )
     b16 = RecordFormat(OutputList((18, 1)), Format.BINARY, Units.INCHES)
     rec = encode_record(1, [10.0, -10.0, 0.0], b16)
-    assert rec[3] & 0x80 and not rec[5] & 0x80  # the phase bit marks the first 16-bit byte
+    assert rec[3] & 0x80
+    assert not rec[5] & 0x80
     (r,) = decode_bytes(rec, "18,1", format=Format.BINARY)[0]
     assert r.position == pytest.approx((10.0, -10.0, 0.0), abs=118.11 / 8192)
 
@@ -413,7 +423,8 @@ def test_commands() -> None:
     assert Commands(b"\r\n").read_station_state(1) == b"l1\r\n"
     assert c.hemisphere(1, 0, 0, 1) == b"H1,0,0,1\r"
     assert (Commands.stop, Commands.continuous, Commands.reinitialise) == (b"c", b"C", b"\x19")
-    assert Commands.data_format(Format.BINARY) == b"f" and Commands.units(Units.CM) == b"u"
+    assert Commands.data_format(Format.BINARY) == b"f"
+    assert Commands.units(Units.CM) == b"u"
 
 
 def test_reply_encoders_and_parsers_agree() -> None:
@@ -429,7 +440,10 @@ def test_reply_encoders_and_parsers_agree() -> None:
         )
     )
     s = parse_status(st)
-    assert s.binary and s.metric and s.continuous and s.system_id == "lab tracker"
+    assert s.binary
+    assert s.metric
+    assert s.continuous
+    assert s.system_id == "lab tracker"
     assert parse_station_states(reply(encode_station_states(1, [True, False, True, True]))) == (
         True,
         False,
@@ -441,7 +455,8 @@ def test_reply_encoders_and_parsers_agree() -> None:
         reply(encode_output_list_reply(1, OutputList((52, 61, 50))))
     ) == (OutputList((52, 61, 50)))
     err = reply(encode_error_reply("O:,40,2,4,1", -1))
-    assert err.kind == "E" and "EC -1" in err.body
+    assert err.kind == "E"
+    assert "EC -1" in err.body
     with pytest.raises(ReplyError, match="station-state"):
         parse_station_states(err)
     with pytest.raises(ReplyError, match="55 bytes"):

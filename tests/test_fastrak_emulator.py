@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from fastrak.codec import Decoder
 from fastrak.emulator import (
     EmulatorConfig,
@@ -75,7 +74,8 @@ def test_powers_up_like_the_device_and_answers_status() -> None:
     h.send(b"S")
     st = parse_status(h.reply("S"))
     assert (st.format, st.units, st.continuous) == (Format.ASCII, Units.INCHES, False)
-    assert st.sensor_map == "F" and st.firmware == "3.000"
+    assert st.sensor_map == "F"
+    assert st.firmware == "3.000"
     assert h.records == []  # polled until told otherwise
 
 
@@ -93,7 +93,8 @@ def test_single_letters_need_no_terminator_and_stray_ones_are_ignored() -> None:
     h = Host(dev, "2,4,1", units=Units.CM)
     h.send(b"u\nf\r\nF\n\nS")
     st = parse_status(h.reply("S"))
-    assert st.units is Units.CM and st.format is Format.ASCII
+    assert st.units is Units.CM
+    assert st.format is Format.ASCII
     assert dev.commands == [b"u", b"f", b"F", b"S"]
 
 
@@ -102,7 +103,8 @@ def test_errors_for_unknown_commands_and_bad_stations() -> None:
     h.send(b"Z9\rO5,2,1\rO1,2,99\r")
     errs = [r.body for r in h.replies if r.kind == "E"]
     assert any("EC -99" in e for e in errs[:1])
-    assert "EC -3" in errs[1] and "EC -3" in errs[2]
+    assert "EC -3" in errs[1]
+    assert "EC -3" in errs[2]
     h.send(b"l3,1\rl1\r")  # no receiver at 3: it stays off
     assert parse_station_states(h.reply("l")) == (True, True, False, False)
 
@@ -166,7 +168,8 @@ def test_binary_and_other_output_lists() -> None:
     h = Host(dev, "2,11,1", format=Format.BINARY, stations=(1, 2))
     h.send(b"O1,2,11,1\rO2,2,11,1\rfC", wait=0.0)
     h.run(0.5)
-    assert len(h.records) >= 58 and h.dec.stats.rejected_total == 0
+    assert len(h.records) >= 58
+    assert h.dec.stats.rejected_total == 0
     q = np.array([r.quaternion for r in h.records])
     assert np.allclose(np.linalg.norm(q, axis=1), 1, atol=1e-6)
 
@@ -179,7 +182,8 @@ def test_reset_takes_time_and_restores_power_up_state() -> None:
     h.send(b"\x19S", wait=1.0)
     n = len(h.records)
     h.send(b"S", wait=0.5)  # still resetting: deaf and mute
-    assert len(h.records) == n and not [r for r in h.replies if r.kind == "S"]
+    assert len(h.records) == n
+    assert not [r for r in h.replies if r.kind == "S"]
     h.run(1.0)
     h.send(b"S")
     st = parse_status(h.reply("S"))
@@ -218,7 +222,8 @@ def test_faults_are_seeded_and_counted() -> None:
     assert all(e.sent == e.clean for e in da.log if e.fault is None)
     # nothing else went out (the last record may still be on the line at the end)
     sent = b"".join(e.sent for e in da.log)
-    assert sent.startswith(a) and len(sent) - len(a) <= len(da.log[-1].sent)
+    assert sent.startswith(a)
+    assert len(sent) - len(a) <= len(da.log[-1].sent)
     flagged = [e for e in da.log if e.clean[2:3] == b"x"]
     assert len(flagged) > da.faults_injected["oob"]  # each episode lasts 0.2 s
 
@@ -250,11 +255,14 @@ def test_silence_and_unplug_episodes() -> None:
     h.run(0.5)
     assert len(h.records) > n1
     h.t = 2.05
-    assert not dev.connected(h.t) and dev.generation == 1
+    assert not dev.connected(h.t)
+    assert dev.generation == 1
     assert h.run(0.4) == b""  # the port is gone: nothing arrives
     h.run(0.2)
-    assert dev.connected(h.t) and h.run(0.2) != b""
-    assert dev.faults_injected["silence"] == 1 and dev.faults_injected["unplug"] == 1
+    assert dev.connected(h.t)
+    assert h.run(0.2) != b""
+    assert dev.faults_injected["silence"] == 1
+    assert dev.faults_injected["unplug"] == 1
 
 
 @pytest.mark.parametrize(
@@ -289,7 +297,8 @@ def test_motion_uses_each_stations_own_times() -> None:
     pos = np.array([[[0.0, 0, 0], [0.0, 0, 0]], [[10.0, 0, 0], [10.0, 0, 0]]])
     m = Motion(t, pos)
     p, q = m.sample(0.5, loop=False)
-    assert p[0, 0] == pytest.approx(5.0) and p[1, 0] == pytest.approx(0.0)
+    assert p[0, 0] == pytest.approx(5.0)
+    assert p[1, 0] == pytest.approx(0.0)
     assert np.allclose(q, [1, 0, 0, 0])
     p, _ = m.sample(10.0, loop=False)
     assert p[:, 0].tolist() == [10.0, 10.0]

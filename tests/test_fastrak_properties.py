@@ -12,15 +12,15 @@
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-
 from fastrak.codec import Decoder, encode_record
 from fastrak.outputlist import ITEMS, Format, OutputList, RecordFormat, Units
 from fastrak.records import Record
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 SETTINGS = settings(
     max_examples=150,
@@ -43,7 +43,7 @@ LISTS = [
 def decode_in_pieces(dec: Decoder, data: bytes, cuts: list[int]) -> list[Record]:
     edges = [0, *sorted({c % (len(data) + 1) for c in cuts}), len(data)]
     out: list[Record] = []
-    for a, b in zip(edges, edges[1:], strict=False):
+    for a, b in itertools.pairwise(edges):
         out.extend(dec.feed(data[a:b]))
     out.extend(dec.flush())
     return out

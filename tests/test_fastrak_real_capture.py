@@ -9,12 +9,12 @@ run-together lines, and none of the 7 damaged records.
 
 from __future__ import annotations
 
+import itertools
 import re
 from pathlib import Path
 
 import numpy as np
 import pytest
-
 from fastrak.capture import decode_capture
 from fastrak.codec import Decoder
 from fastrak.outputlist import Units
@@ -68,7 +68,9 @@ def test_every_intact_record_is_decoded_and_no_damaged_one(
     lines = _lines(capture)
     intact = {off for off, line in lines if len(line) == 55}
     damaged = {off: line for off, line in lines if len(line) != 55}
-    assert len(capture) == 672_411 and len(intact) == 11_789 and len(damaged) == 7
+    assert len(capture) == 672_411
+    assert len(intact) == 11_789
+    assert len(damaged) == 7
     offsets = {r.offset for r in recs}
     assert intact <= offsets
     # the other decoded records are the intact ones inside the run-together lines
@@ -82,7 +84,8 @@ def test_every_intact_record_is_decoded_and_no_damaged_one(
     assert len(recs) == 11_793
     st = dec.stats
     assert st.rejected_total == 7
-    assert st.rejected["truncated"] == 4 and st.rejected["malformed"] == 3
+    assert st.rejected["truncated"] == 4
+    assert st.rejected["malformed"] == 3
     assert st.bytes_discarded == sum(len(v) + 2 for v in damaged.values()) - 4 * 57
     assert st.bytes_discarded == 210
     assert st.flagged == {}
@@ -108,7 +111,8 @@ def test_no_record_has_wrong_values(decoded: tuple[list[Record], Decoder]) -> No
     assert qstep[np.diff(off) == 57].max() < 0.05
     after_damage = np.flatnonzero(np.diff(off) > 57) + 1
     assert len(after_damage) == 7
-    assert step[after_damage].max() < 1.0 and qstep[after_damage].max() < 0.05
+    assert step[after_damage].max() < 1.0
+    assert qstep[after_damage].max() < 0.05
 
 
 @pytest.mark.parametrize("how", ["halves", "4 KiB reads", "odd reads"])
@@ -123,7 +127,7 @@ def test_same_result_however_the_capture_is_read(
         rng = np.random.default_rng(1)
         cuts = np.sort(rng.integers(0, len(capture), 3000))
         edges = [0, *cuts.tolist(), len(capture)]
-        pieces = [capture[a:b] for a, b in zip(edges, edges[1:], strict=False)]
+        pieces = [capture[a:b] for a, b in itertools.pairwise(edges)]
     ref, ref_dec = decoded
     got, dec = _decode(capture, pieces)
     assert [r.raw for r in got] == [r.raw for r in ref]
@@ -144,7 +148,9 @@ def test_one_byte_at_a_time_through_the_damage(capture: bytes) -> None:
 def test_decode_capture_finds_the_station_and_assigns_tick_times(real_capture: Path) -> None:
     d = decode_capture(real_capture, output_list=LIST, units=Units.CM)
     assert list(d.formats) == [1]
-    assert len(d.table) == 11_793 and d.stats.rejected_total == 7 and not d.timed
+    assert len(d.table) == 11_793
+    assert d.stats.rejected_total == 7
+    assert not d.timed
     ticks = np.round(d.table.t * 120)
     assert np.allclose(d.table.t * 120, ticks)
     # one tick per record, and each damaged record keeps its tick
