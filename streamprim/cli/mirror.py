@@ -110,12 +110,12 @@ def _check(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     _check(args)
+    from streamprim.sim.render import ensure_headless_gl, output_kind
+
     if args.viewer:
         os.environ.setdefault("MUJOCO_GL", "glfw")
-    elif args.render is not None:
-        from streamprim.sim.render import ensure_headless_gl, output_kind
-
-        ensure_headless_gl()
+    ensure_headless_gl()
+    if args.render is not None:
         output_kind(args.render)
     from streamprim.cli.simulate import load_model, parse_size, servo_from_args
     from streamprim.errors import StreamprimError

@@ -184,8 +184,7 @@ def print_report(d: dict[str, Any], recording: Path, out: Any = sys.stdout) -> N
 def run(args: argparse.Namespace) -> int:
     from streamprim.sim.render import ensure_headless_gl
 
-    if args.render is not None:
-        ensure_headless_gl()  # before MuJoCo is imported
+    ensure_headless_gl()  # before MuJoCo is imported
     size = parse_size(args.size)
     servo = servo_from_args(args)
     if args.render is not None:

@@ -13,6 +13,7 @@ extras), ``*.gif`` (Pillow), anything else is a folder that receives ``frame_000
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 from types import TracebackType
@@ -37,6 +38,9 @@ def ensure_headless_gl(environ: dict[str, str] | None = None) -> str | None:
 
     Must run before ``mujoco`` is first imported to have an effect.
     """
+    # PyOpenGL (imported with MuJoCo's EGL and OSMesa back ends) announces at INFO level
+    # that its optional accelerator module is missing: not worth a line in every run
+    logging.getLogger("OpenGL.acceleratesupport").setLevel(logging.WARNING)
     env = os.environ if environ is None else environ
     if "MUJOCO_GL" not in env and not env.get("DISPLAY") and not env.get("WAYLAND_DISPLAY"):
         env["MUJOCO_GL"] = "egl"
