@@ -806,11 +806,16 @@ class _AsyncPort(asyncio.Protocol):
             try:
                 data = ser.read(max(1, ser.in_waiting))
             except Exception as exc:
-                self.loop.call_soon_threadsafe(self.connection_lost, exc)
+                if not self._stop.is_set():
+                    self._post(self.connection_lost, exc)
                 return
             if data:
-                t = self.clock.now()
-                self.loop.call_soon_threadsafe(self._deliver, t, data)
+                self._post(self._deliver, self.clock.now(), data)
+
+    def _post(self, fn: Callable[..., None], *args: Any) -> None:
+        # the loop may be gone already if the port is closed while a read is pending
+        with contextlib.suppress(RuntimeError):
+            self.loop.call_soon_threadsafe(fn, *args)
 
     def _deliver(self, t: float, data: bytes) -> None:
         self.chunks.append((t, data))
@@ -845,6 +850,9 @@ class _AsyncPort(asyncio.Protocol):
             self.transport.close()
             self.transport = None
         else:
+            if self._thread is not None:
+                self._thread.join(2.0)  # its read returns within the port's timeout
+                self._thread = None
             with contextlib.suppress(Exception):
                 self.ser.close()
 
