@@ -186,3 +186,13 @@ def test_classify_names_what_is_wrong(
     assert "broken.csv" in err
     assert f"line {head + 41}" in err
     assert main(["classify", str(broken), "--model", str(model), "--skip-bad"]) == 0
+
+
+def test_classify_uses_the_shipped_model_by_default(
+    corpus: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from streamprim.resources import model_path
+
+    assert main(["classify", str(corpus / "s02-m04.csv")]) == 0
+    out = capsys.readouterr().out
+    assert PrimitiveModel.load(model_path()).model_id in out.splitlines()[0]

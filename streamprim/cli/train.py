@@ -103,6 +103,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="leave this fraction of the recordings out (seeded, by recording) for "
         "`streamprim evaluate --held-out` (0)",
     )
+    p.add_argument(
+        "--known-threshold",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help="a fixed known/unknown distance threshold in degrees (default: calibrated, "
+        "see docs/training.md)",
+    )
     p.add_argument("--description", default=None, help="free text stored in the model")
     add_jobs_argument(p)
     p.add_argument("--skip-bad", action="store_true", help="skip malformed lines of CSV recordings")
@@ -132,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
         threshold=args.threshold,
         position_correction=args.position_correction,
         seed=args.seed,
+        known_threshold=args.known_threshold,
         description=args.description
         if args.description is not None
         else f"trained on {describe_inputs(inputs)}",

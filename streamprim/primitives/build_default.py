@@ -86,6 +86,11 @@ def build(
     return path, res.model, run.result
 
 
+def _n_test(result: dict[str, Any]) -> int:
+    te = result["test"]
+    return int(te.get("input_recordings", te["recordings"]))
+
+
 def _row(vals: list[str]) -> str:
     return "| " + " | ".join(vals) + " |"
 
@@ -154,8 +159,10 @@ def model_card(model: PrimitiveModel, result: dict[str, Any], timing: dict[str, 
         "",
         "## Evaluation (the paper's section 7)",
         "",
-        f"Test set: the {te['recordings']} held-out recordings ({te['segments']} segments); "
-        f"train: {tr.get('recordings')} recordings ({tr.get('segments')} segments).",
+        f"Test set: {te['segments']} segments from {te['recordings']} of the "
+        f"{_n_test(result)} held-out recordings; "
+        f"train: {tr.get('segments')} segments from {tr.get('recordings')} of the "
+        f"{model.training_set.get('recordings')} training recordings.",
         "",
         _row(["", "train", "test", "paper train", "paper test"]),
         _row(["---"] * 5),

@@ -613,6 +613,7 @@ def run_evaluation(
         "test": set_summary(model, test),
     }
     result["test"]["left_out"] = _left_out(test_p)
+    result["test"]["input_recordings"] = len(test_p)
     train_p = train = None
     tables: dict[str, Any] = {"seg1": None, "seg2": None, "source": "model file"}
     if model.training_metrics:
@@ -624,6 +625,7 @@ def run_evaluation(
         train = segment_set(train_p, model.points)
         result["train"] = set_summary(model, train)
         result["train"]["left_out"] = _left_out(train_p)
+        result["train"]["input_recordings"] = len(train_p)
         tables["source"] = "training recordings"
         for seg in ("seg1", "seg2"):
             step(f"the paper's tables with {seg} on the training recordings")

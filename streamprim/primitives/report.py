@@ -48,7 +48,12 @@ def _table_rows(tables: dict[str, Any], key: str, col: str) -> dict[int, dict[st
 def format_tables(tables: dict[str, Any]) -> list[str]:
     """Tables 1-3 as text lines (SEG-1 and SEG-2 side by side, "-" where unavailable)."""
     out: list[str] = []
-    f = next((tables[s]["f"] for s in ("seg2", "seg1") if tables.get(s)), 30)
+    fs_ = {s: tables[s]["f"] for s in ("seg1", "seg2") if (tables.get(s) or {}).get("f")}
+    f: str = (
+        str(next(iter(fs_.values()), 30))
+        if len(set(fs_.values())) <= 1
+        else ", ".join(f"{v} for {k.upper()}" for k, v in fs_.items())
+    )
     n1 = (tables.get("seg1") or {}).get("segments", "-")
     n2 = (tables.get("seg2") or {}).get("segments", "-")
     out.append(

@@ -487,6 +487,7 @@ def train(
     position_correction: str = "none",
     seed: int = 0,
     known_rule: str = "auto",
+    known_threshold: float | None = None,
     description: str = "",
     tables: bool = True,
     n_jobs: int = 1,
@@ -498,8 +499,8 @@ def train(
 
     Args:
         inputs: the training recordings (:func:`load_inputs`).
-        components, clusters, points, position_correction, seed, known_rule: see
-            :class:`PrimitiveModel`.
+        components, clusters, points, position_correction, seed, known_rule,
+            known_threshold: see :class:`PrimitiveModel`.
         segmenter: ``"seg2"`` (the online path's) or ``"seg1"``.
         threshold: the SEG-2 threshold, see :func:`resolve_settings`.
         segmenter_params: other segmenter parameters (durations; SEG-1's).
@@ -541,6 +542,7 @@ def train(
         position_correction=position_correction,
         seed=seed,
         known_rule=known_rule,
+        known_threshold=known_threshold,
         settings=settings,
         description=description,
     )

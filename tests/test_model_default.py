@@ -1,0 +1,40 @@
+"""The shipped default model: found as a resource, described by its card, rebuilt to the byte."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from streamprim.corpus import generate_item
+from streamprim.primitives.build_default import build
+from streamprim.primitives.classify import classify_recording
+from streamprim.primitives.model import PrimitiveModel
+from streamprim.resources import model_path
+
+
+def test_the_default_model_is_shipped_with_its_card() -> None:
+    path = model_path()
+    m = PrimitiveModel.load(path)
+    assert (m.n_components_, m.n_clusters_, m.points) == (30, 100, 100)
+    assert m.settings.segmenter == "seg2"
+    assert m.settings.threshold_rule == "calibrate"
+    assert m.settings.filter_causal
+    assert m.position_correction == "none"
+    assert m.training_set["recordings"] == 165  # 75 % of 11 subjects x 20 stimuli
+    card = (path.parent / "default.md").read_text()
+    assert m.model_id in card  # the card describes this very file
+
+
+def test_the_default_model_classifies_a_corpus_recording() -> None:
+    m = PrimitiveModel.load(model_path())
+    item = generate_item(3, 5)
+    msgs = classify_recording(item.recording, m)
+    assert len(msgs) >= 1
+    assert all(msg.model == m.model_id for msg in msgs)
+
+
+@pytest.mark.slow
+def test_rebuilding_the_default_model_gives_the_same_bytes(tmp_path: Path) -> None:
+    path, _, _ = build(tmp_path, card=False, n_jobs=2)
+    assert path.read_bytes() == model_path().read_bytes()
