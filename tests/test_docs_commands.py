@@ -32,6 +32,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -303,6 +304,7 @@ def _run_page(page: Path, work: Path, broker: Mosquitto) -> int:
                 pending.append(bg)
                 ran += 1
                 continue
+            began = time.monotonic()
             try:
                 res = subprocess.run(
                     ["bash", "-e", "-o", "pipefail", "-c", script],
@@ -315,13 +317,16 @@ def _run_page(page: Path, work: Path, broker: Mosquitto) -> int:
             except subprocess.TimeoutExpired:
                 pytest.fail(f"{block.where}: still running after {BLOCK_TIMEOUT_S} s:\n{script}")
             ran += 1
+            print(f"{block.where}: {time.monotonic() - began:.1f} s")  # shown with -s
             if res.returncode != 0:
                 pytest.fail(
                     f"{block.where}: exit {res.returncode}\n--- block\n{block.text}\n"
                     f"--- stdout\n{res.stdout[-3000:]}\n--- stderr\n{res.stderr[-3000:]}"
                 )
             while pending:
+                began = time.monotonic()
                 pending.pop().interrupt()
+                print(f"  stopping a background block: {time.monotonic() - began:.1f} s")
         while pending:
             pending.pop().interrupt()
     finally:
