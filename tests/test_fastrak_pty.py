@@ -1,0 +1,158 @@
+"""The emulator on a real pseudo-terminal, through the driver, in real time (a few seconds).
+
+Counts are compared with the emulator's own counters (what it sent), never with the wall
+clock, so a slow machine makes these tests slower, not flaky.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastrak.emulator import EmulatorConfig, FastrakDevice, Motion, PtyEmulator, parse_faults
+from fastrak.outputlist import Format, OutputList
+from fastrak.records import Record
+from fastrak.transport import AsyncFastrak, Fastrak, FastrakConfig
+
+pytestmark = pytest.mark.pty
+
+
+class PtyRig:
+    def __init__(self, tmp: Path, stations: int, faults: str = "") -> None:
+        self.dev = FastrakDevice(
+            Motion.demo(stations),
+            EmulatorConfig(
+                stations=stations,
+                faults=parse_faults(faults),
+                seed=2,
+                keep_log=True,
+                reset_time_s=1.0,
+            ),
+            start=time.monotonic(),
+        )
+        self.link = tmp / "fastrak"
+        self.emu = PtyEmulator(self.dev, link=self.link).start()
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.dev.start
+
+    def config(self, **kw: object) -> FastrakConfig:
+        kw.setdefault("stations", tuple(range(1, self.dev.config.stations + 1)))
+        kw.setdefault("reset_wait_s", 1.5)
+        kw.setdefault("watchdog_s", 0.4)
+        kw.setdefault("reopen_backoff_s", (0.05, 0.4))
+        return FastrakConfig(str(self.link), **kw)  # type: ignore[arg-type]
+
+    def clean(self) -> list[bytes]:
+        return [e.clean for e in self.dev.log]
+
+
+@pytest.fixture
+def pty_rig(tmp_path: Path) -> Iterator[list[PtyRig]]:
+    made: list[PtyRig] = []
+    yield made
+    for r in made:
+        r.emu.stop()
+        assert not r.link.exists()
+
+
+def make(rigs: list[PtyRig], tmp: Path, stations: int, faults: str = "") -> PtyRig:
+    r = PtyRig(tmp, stations, faults)
+    rigs.append(r)
+    return r
+
+
+def in_order(sub: list[bytes], full: list[bytes]) -> bool:
+    it = iter(full)
+    return all(any(x == y for y in it) for x in sub)
+
+
+def read_until(trk: Fastrak, done: object, limit_s: float = 30.0) -> list[Record]:
+    """Read until ``done(records)`` holds (fail after ``limit_s`` of wall time)."""
+    out: list[Record] = []
+    end = time.monotonic() + limit_s
+    while not done(out):  # type: ignore[operator]
+        if time.monotonic() > end:
+            pytest.fail(f"condition not reached after {limit_s} s ({len(out)} records)")
+        out.extend(trk.read(timeout=0.1))
+    return out
+
+
+def test_streams_on_a_real_pty_at_the_per_station_rate(
+    pty_rig: list[PtyRig], tmp_path: Path
+) -> None:
+    r = make(pty_rig, tmp_path, 4)
+    assert os.path.realpath(r.link) == r.emu.path
+    trk = Fastrak(r.config(format=Format.BINARY, output_list=OutputList((2, 4, 1))))
+    trk.open()
+    first = r.dev.records_sent
+    recs = read_until(trk, lambda got: len(got) >= 240)
+    trk.close()
+    # every record the device produced since C arrived, in order, one station per tick
+    sent = r.clean()[first : first + len(recs)]
+    assert [x.raw for x in recs] == sent
+    counts = np.bincount([x.station for x in recs], minlength=5)[1:]
+    assert counts.max() - counts.min() <= 1
+    ticks = np.round(
+        (np.array([e.t for e in r.dev.log[first : first + len(recs)]]) - r.dev.start) * 120
+    )
+    assert np.all(np.diff(ticks) == 1)  # no solution dropped: each station at 30 Hz
+    assert r.dev.solutions_dropped == 0
+    assert trk.decoder.stats.rejected_total == 0
+
+
+def test_every_fault_is_seen_and_survived_and_the_port_comes_back(
+    pty_rig: list[PtyRig], tmp_path: Path
+) -> None:
+    spec = (
+        "garbage@0.3,truncate@0.45,runtogether@0.6,stray@0.75,lost@0.9,oob@1.05:0.3,"
+        "silence@1.6:0.7,unplug@3:0.5"
+    )
+    r = make(pty_rig, tmp_path, 2, spec)
+    first_pty = r.emu.path
+    trk = Fastrak(r.config())
+    trk.open()
+    recs = read_until(trk, lambda got: r.elapsed() > 4.6 and len(got) > 0)
+    trk.close()
+    st, dec = trk.stats, trk.decoder.stats
+    for kind in ("garbage", "truncate", "runtogether", "stray", "lost", "oob", "silence", "unplug"):
+        assert r.dev.faults_injected[kind] == 1, kind
+    assert dec.rejected["truncated"] + dec.rejected["malformed"] + dec.rejected["terminator"] >= 4
+    assert dec.bytes_discarded > 0
+    assert dec.flagged.get("x", 0) > 0
+    assert any(x.out_of_motion_box for x in recs)
+    assert st.watchdog_trips >= 1
+    assert (st.port_losses, st.reopens) == (1, 1)
+    assert in_order([x.raw for x in recs], r.clean())
+    back = next(e.t for e in trk.events if e.kind == "reopened")
+    assert len([x for x in recs if x.t is not None and x.t > back]) > 20
+    # a new pty (the kernel may hand out the same number again), the link follows it
+    assert r.emu.ports_created == 2
+    assert first_pty is not None
+    assert os.path.realpath(r.link) == r.emu.path
+
+
+def test_asyncio_transport_on_a_real_pty_reconnects(pty_rig: list[PtyRig], tmp_path: Path) -> None:
+    r = make(pty_rig, tmp_path, 2, "unplug@1.2:0.4")
+    cfg = r.config()
+
+    async def main() -> tuple[list[Record], AsyncFastrak]:
+        trk = AsyncFastrak(cfg)
+        got: list[Record] = []
+        end = time.monotonic() + 30
+        async with trk:
+            while r.elapsed() < 2.6 and time.monotonic() < end:
+                got.extend(await trk.read(timeout=0.1))
+        return got, trk
+
+    recs, trk = asyncio.run(main())
+    assert (trk.stats.port_losses, trk.stats.reopens) == (1, 1)
+    back = next(e.t for e in trk.events if e.kind == "reopened")
+    assert len([x for x in recs if x.t is not None and x.t > back]) > 10
+    assert in_order([x.raw for x in recs], r.clean())
+    assert not r.dev.continuous  # close() stopped the stream
