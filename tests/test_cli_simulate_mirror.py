@@ -157,13 +157,13 @@ def _mirror(broker: Mosquitto, tracker: str, *args: str) -> subprocess.Popen[str
     )
 
 
-def _wait_ready(proc: subprocess.Popen[str]) -> str:
-    """Read the mirror's stderr until it says it is mirroring (it is subscribed then)."""
+def _wait_ready(proc: subprocess.Popen[str], marker: str = "mirroring tracker") -> str:
+    """Read the mirror's stderr until it says ``marker`` (it is subscribed then)."""
     seen = []
     assert proc.stderr is not None
     for line in proc.stderr:
         seen.append(line)
-        if line.startswith("mirroring tracker"):
+        if marker in line:
             return "".join(seen)
     proc.wait(timeout=10)
     pytest.fail("mirror exited before subscribing:\n" + "".join(seen))
@@ -173,10 +173,14 @@ def _wait_ready(proc: subprocess.Popen[str]) -> str:
 @pytest.mark.render
 @pytest.mark.slow
 def test_replay_through_mosquitto_is_mirrored_on_the_arm(
-    mosquitto: Mosquitto, recording: Path, model_file: Path, tmp_path: Path
+    mosquitto: Mosquitto, recording: Path, tmp_path: Path
 ) -> None:
-    model = PrimitiveModel.load(model_file)
+    """As a user runs them: replay and mirror with the shipped model; the mirror takes it
+    from the tracker's retained model card."""
     from streamprim.recordings import read_recording
+    from streamprim.resources import model_path
+
+    model = PrimitiveModel.load(model_path())
 
     n = len(classify_recording(read_recording(recording), model))
     angles = tmp_path / "angles.csv"
@@ -190,8 +194,6 @@ def test_replay_through_mosquitto_is_mirrored_on_the_arm(
         "2",
         "--size",
         "160x120",
-        "--model",
-        str(model_file),
         "--count",
         str(n),
         "--speed",
@@ -201,7 +203,7 @@ def test_replay_through_mosquitto_is_mirrored_on_the_arm(
         "--json",
     )
     try:
-        _wait_ready(mirror)
+        _wait_ready(mirror, "waiting for the model card")
         replay = subprocess.run(
             [
                 sys.executable,
@@ -213,8 +215,6 @@ def test_replay_through_mosquitto_is_mirrored_on_the_arm(
                 mosquitto.url,
                 "--tracker",
                 "arm7",
-                "--model",
-                str(model_file),
                 "--speed",
                 "max",
                 "--print",

@@ -81,9 +81,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--model-wait",
         type=float,
-        default=5.0,
+        default=None,
         metavar="S",
-        help="how long to wait for the retained model card without --model (default 5 s)",
+        help="without --model: give up after S seconds without the tracker's model card "
+        "(default: wait until it comes)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     add_servo_arguments(p)
@@ -98,7 +99,7 @@ def _check(args: argparse.Namespace) -> None:
         raise ConfigError(f"--count: expected >= 1, got {args.count}")
     if not args.speed > 0:
         raise ConfigError(f"--speed: expected > 0, got {args.speed}")
-    if not args.model_wait > 0:
+    if args.model_wait is not None and not args.model_wait > 0:
         raise ConfigError(f"--model-wait: expected > 0 seconds, got {args.model_wait}")
     if args.viewer and args.render is not None:
         raise ConfigError("--viewer and --render: choose one")

@@ -369,8 +369,8 @@ class MirrorSettings:
     ``seconds``: stop after this much wall-clock time (None: run until stopped);
     ``count``: stop once this many segments have been played to their end;
     ``speed``: player seconds per wall-clock second; ``tick_s``: wall-clock period of the
-    loop; ``model_wait_s``: how long to wait for the retained model card when no model
-    file was given.
+    loop; ``model_wait_s``: without a model file, how long to wait for the tracker's model
+    card (None: until it comes).
     """
 
     tracker: str
@@ -378,7 +378,7 @@ class MirrorSettings:
     count: int | None = None
     speed: float = 1.0
     tick_s: float = 1.0 / 30.0
-    model_wait_s: float = 5.0
+    model_wait_s: float | None = None
     source: str = "coefficients"
     blend_s: float = 0.0
     servo: ServoConfig = field(default_factory=ServoConfig)
@@ -471,22 +471,31 @@ async def run_mirror(
     try:
         early: list[SegmentMessage] = []
         if model is None:
-            # the model card is retained: it comes right after the subscription
-            deadline = time.monotonic() + settings.model_wait_s
+            # The card is retained: it comes right after the subscription when the tracker
+            # has published one, or when the tracker starts. Wait (bounded by model_wait_s
+            # and seconds); segments heard meanwhile are kept.
+            limits = [x for x in (settings.model_wait_s, settings.seconds) if x is not None]
+            deadline = time.monotonic() + min(limits) if limits else None
             card: dict[str, Any] | None = None
-            while card is None and (left := deadline - time.monotonic()) > 0:
+            told = False
+            while card is None and (deadline is None or time.monotonic() < deadline):
                 if stopped():
                     return None
-                ev = await next_event(min(left, 0.1))
+                ev = await next_event(0.1)
                 if isinstance(ev, ModelEvent):
                     card = ev.card
                 elif isinstance(ev, SegmentEvent):
                     early.append(ev.message)
+                elif sub.subscribed.is_set() and not told:
+                    log.info(
+                        "waiting for the model card on streamprim/%s/model (or give --model)",
+                        settings.tracker,
+                    )
+                    told = True
             if card is None:
                 raise ModelError(
                     f"no retained model card on streamprim/{settings.tracker}/model from "
-                    f"{broker.url} within {settings.model_wait_s:g} s: give the model file "
-                    "with --model"
+                    f"{broker.url} within {min(limits):g} s: give the model file with --model"
                 )
             model = resolve_model_from_card(card, model_candidates)
         else:
