@@ -17,6 +17,7 @@ parameters -> :class:`Classifier`, numbering segments from ``seq = 0``.
 from __future__ import annotations
 
 import logging
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -56,8 +57,19 @@ class Classifier:
         self._mean = np.ascontiguousarray(model.mean_)  # (d,)
         self._centroids = np.ascontiguousarray(model.centroids_)  # (k, f)
         self._centroid_sq = np.einsum("ij,ij->i", self._centroids, self._centroids)  # (k,)
+        # precomputed so that the hot path is two matrix-vector products:
+        # p = E_f^T s - E_f^T mean, and |c|^2 - 2 c.p (|p|^2 is the same for every c)
+        self._proj_mean = self._components @ self._mean  # (f,)
+        self._centroids2 = 2.0 * self._centroids  # (k, f)
         self._u = np.linspace(0.0, 1.0, self.points)
-        for a in (self._components, self._mean, self._centroids, self._centroid_sq):
+        for a in (
+            self._components,
+            self._mean,
+            self._centroids,
+            self._centroid_sq,
+            self._proj_mean,
+            self._centroids2,
+        ):
             a.setflags(write=False)
 
     def _shape(self, vec: FloatArray) -> FloatArray:
@@ -85,11 +97,13 @@ class Classifier:
     def project_nearest(self, vec: FloatArray) -> tuple[FloatArray, int, float]:
         """Projection ``(f,)``, nearest centroid and the distance to it (degrees) of one
         segment vector ``(d,)``."""
-        p = self._components @ self._shape(vec)
-        d2 = self._centroid_sq - 2.0 * (self._centroids @ p)
-        j = int(np.argmin(d2))
+        if self.mode == "none":
+            p = self._components @ vec - self._proj_mean
+        else:
+            p = self._components @ self._shape(vec)
+        j = int(np.argmin(self._centroid_sq - self._centroids2 @ p))
         diff = self._centroids[j] - p
-        return p, j, float(np.sqrt(diff @ diff))
+        return p, j, math.sqrt(float(diff @ diff))
 
     def classify(
         self,
