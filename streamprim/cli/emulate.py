@@ -47,6 +47,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--subject", type=int, default=1, help="corpus subject to play without --motion"
     )
     parser.add_argument(
+        "--stimuli",
+        default="1-20",
+        metavar="A-B",
+        help="corpus stimuli to play without --motion, in order (default 1-20)",
+    )
+    parser.add_argument(
         "--reset-time", type=float, default=10.0, help="seconds a ^Y reset takes (default 10)"
     )
     parser.add_argument(
@@ -83,8 +89,8 @@ def motion_from_recording(rec: Recording, stations: int, *, source: str = "") ->
     return Motion(t, pos, ori)
 
 
-def corpus_motion(subject: int, stations: int, seed: int) -> Motion:
-    """Subject ``subject`` imitating stimuli 1..20 of the synthetic corpus, back to back."""
+def corpus_motion(subject: int, stations: int, seed: int, stimuli: range = range(1, 21)) -> Motion:
+    """Subject ``subject`` imitating ``stimuli`` of the synthetic corpus, back to back."""
     import numpy as np
     from fastrak.emulator import Motion
 
@@ -92,7 +98,7 @@ def corpus_motion(subject: int, stations: int, seed: int) -> Motion:
 
     ts, ps, os_ = [], [], []
     offset = 0.0
-    for stim in range(1, 21):
+    for stim in stimuli:
         item = generate_item(subject, stim, seed=seed)
         m = motion_from_recording(item.recording, stations)
         tt = np.asarray(m.t, np.float64)
@@ -127,8 +133,17 @@ def run(args: argparse.Namespace) -> int:
         )
         what = args.motion
     else:
-        motion = corpus_motion(args.subject, args.stations, args.seed)
-        what = f"corpus subject {args.subject}, stimuli 1-20"
+        try:
+            a, _, b = args.stimuli.partition("-")
+            stimuli = range(int(a), int(b or a) + 1)
+        except ValueError:
+            raise ConfigError(
+                f"--stimuli: expected A-B such as 1-20; got {args.stimuli!r}"
+            ) from None
+        if not stimuli or stimuli.start < 1 or stimuli.stop > 21:
+            raise ConfigError(f"--stimuli: the corpus has stimuli 1 to 20; got {args.stimuli!r}")
+        motion = corpus_motion(args.subject, args.stations, args.seed, stimuli)
+        what = f"corpus subject {args.subject}, stimuli {stimuli.start}-{stimuli.stop - 1}"
     try:
         cfg = EmulatorConfig(
             stations=args.stations,
