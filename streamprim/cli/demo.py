@@ -314,8 +314,8 @@ class DemoResult:
 
 # ---------------------------------------------------------------------------- the parts
 
-VIDEO_FPS = 10.0
-VIDEO_SIZE = (360, 480)  # (height, width) pixels: software OpenGL renders ~10 of these a second
+VIDEO_FPS = 8.0
+VIDEO_SIZE = (304, 400)  # (height, width) pixels, multiples of 8 for the MP4 encoder
 
 
 def _video_path(out: Path, choice: str | None) -> tuple[Path | None, str]:
