@@ -36,5 +36,20 @@ def test_the_default_model_classifies_a_corpus_recording() -> None:
 
 @pytest.mark.slow
 def test_rebuilding_the_default_model_gives_the_same_bytes(tmp_path: Path) -> None:
-    path, _, _ = build(tmp_path, card=False, n_jobs=2)
-    assert path.read_bytes() == model_path().read_bytes()
+    path, rebuilt, _ = build(tmp_path, card=False, n_jobs=2)
+    if path.read_bytes() != model_path().read_bytes():
+        shipped = PrimitiveModel.load(model_path())
+        same_data = shipped.training_set.get("sha256") == rebuilt.training_set.get("sha256")
+        pytest.fail(
+            f"models/default.npz ({shipped.model_id}) is not what the tree builds "
+            f"({rebuilt.model_id}): "
+            + (
+                "the same recordings gave another model, so the IK, filter, segmenter or "
+                "training changed"
+                if same_data
+                else "the corpus changed"
+            )
+            + f" (segments {shipped.n_segments_} -> {rebuilt.n_segments_}). If intended, "
+            "rebuild it with `python -m streamprim.primitives.build_default` and commit "
+            "models/default.npz and models/default.md."
+        )
