@@ -151,9 +151,12 @@ class _SubscriberProcess:
         import sys
 
         self.received: dict[tuple[str, int], float] = {}
-        self.proc = subprocess.Popen([sys.executable, "-c", _SUBSCRIBER, url, tracker],
-                                     stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                                     text=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", _SUBSCRIBER, url, tracker],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
         self.ready = threading.Event()
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
@@ -338,34 +341,49 @@ def end_to_end_latency(
 
     pipe = TrackerPipeline("lat", model)
     step_arrival: list[float] = [0.0]
+    closed_at: dict[int, float] = {}
     orig_push = pipe.push
 
     def push(chunk: StationChunk) -> Any:
         step_arrival[0] = chunk.arrived
         return orig_push(chunk)
 
+    def on_closed(seg: Any, msg: Any) -> None:
+        arrived[msg.seq] = step_arrival[0]
+        closed_at[msg.seq] = time.perf_counter()
+
     pipe.push = push  # type: ignore[method-assign]
-    pipe.on_closed = lambda seg, msg: arrived.__setitem__(msg.seq, step_arrival[0])
+    pipe.on_closed = on_closed
     broker = BrokerSettings.from_url(url)
     listener = PublisherListener(
         broker, PublisherSettings(), pipe.counters, require_connection=True
     )
+    load0 = os.getloadavg()[0]
     try:
         asyncio.run(run_tracker(PerFrame(rec, Pacer(speed)), pipe, [listener]))
         sub.wait_for(len(arrived))
     finally:
         sub.close()
-    lat = [
-        (sub.received[("lat", s)] - t) * 1e3
-        for s, t in arrived.items()
-        if ("lat", s) in sub.received
-    ]
+    # segments closed by the chunk that completed the IK calibration carry the one-time
+    # calibration (hundreds of ms): reported apart, as start-up
+    first = min(arrived.values(), default=0.0)
+    startup = [s for s, t in arrived.items() if t == first]
+    steady = [s for s in arrived if s not in startup and ("lat", s) in sub.received]
+    lat = [(sub.received[("lat", s)] - arrived[s]) * 1e3 for s in steady]
+    proc = [(closed_at[s] - arrived[s]) * 1e3 for s in steady]
+    deliv = [(sub.received[("lat", s)] - closed_at[s]) * 1e3 for s in steady]
     return {
         "segments": len(arrived),
-        "received": len(lat),
+        "received": len(sub.received),
         "speed": speed,
         "latency_ms": percentiles(lat, (50, 90, 99)),
-        "max_ms": max(lat) if lat else float("nan"),
+        "pipeline_ms": percentiles(proc, (50, 99)),
+        "delivery_ms": percentiles(deliv, (50, 99)),
+        "startup_segments": len(startup),
+        "startup_ms": [
+            (sub.received.get(("lat", s), float("nan")) - arrived[s]) * 1e3 for s in startup
+        ],
+        "loadavg_1min": [load0, os.getloadavg()[0]],
     }
 
 

@@ -7,6 +7,7 @@ import contextlib
 import json
 import logging
 import os
+import selectors
 import socket
 import subprocess
 from collections.abc import Awaitable, Callable
@@ -221,6 +222,11 @@ def test_segments_status_and_model_reach_a_subscriber(mosquitto: Mosquitto) -> N
                     counters["segments"] += 1
                     pub.submit(seg(i))
                 await col.until(lambda: len(col.segments) == 20)
+                # segments written straight from submit() leave no writer registered on the
+                # loop (a stale one would spin on an always-writable socket)
+                sock = pub._client._client.socket()
+                key = asyncio.get_running_loop()._selector.get_key(sock.fileno())  # type: ignore[attr-defined]
+                assert not key.events & selectors.EVENT_WRITE
             await col.until(lambda: any(s["state"] == "offline" for s in col.status))
         for d in col.raw:
             jsonschema.validate(d, SCHEMA)
@@ -271,7 +277,7 @@ def test_broker_killed_and_restarted_mid_stream_loses_no_seq(mosquitto: Mosquitt
             await wait_for(lambda: not pub.connected, asyncio.Event())
             for i in range(20, 40):  # produced while the broker is down
                 pub.submit(seg(i))
-            assert pub.queue_depth == 20
+            assert pub.queue_depth >= 20  # plus any not acknowledged before the kill
             await asyncio.to_thread(mosquitto.start)
             for i in range(40, 60):
                 pub.submit(seg(i))

@@ -101,6 +101,7 @@ class PublisherSettings:
 class _Item:
     msg: SegmentMessage
     spool_offset: int | None = None  # set when the item came from the spool
+    ack: asyncio.Event | None = None  # set when already written (fast path): its PUBACK
 
 
 class TrackerPublisher:
@@ -131,6 +132,7 @@ class TrackerPublisher:
         self._wall = wall
         self._queue: deque[_Item] = deque()
         self._inflight: list[_Item] = []
+        self._sent_early: list[_Item] = []
         self._spool = Spool(self.settings.spool_dir, tracker) if self.settings.spool_dir else None
         self._angles: deque[tuple[np.ndarray, np.ndarray]] = deque()
         self._angles_n = 0
@@ -166,7 +168,7 @@ class TrackerPublisher:
         """Undelivered segments: queued, in flight and spooled."""
         spooled = len(self._spool) if self._spool is not None else 0
         inflight_mem = sum(1 for i in self._inflight if i.spool_offset is None)
-        return len(self._queue) + inflight_mem + spooled
+        return len(self._queue) + inflight_mem + len(self._sent_early) + spooled
 
     @property
     def connected(self) -> bool:
@@ -238,7 +240,55 @@ class TrackerPublisher:
                         evicted[0].seq,
                         self.dropped,
                     )
+        self._send_early()
         self._wake.set()
+
+    def _send_early(self) -> None:
+        """Write a lone segment to the socket at once, from the caller's stack.
+
+        When connected and nothing else is waiting, the segment is handed to paho and
+        written before ``submit`` returns, instead of a few event-loop turns later (while
+        the pipeline may already be busy with the next chunk). Its PUBACK is awaited by the
+        sender task like any other. Uses aiomqtt 2's internals (the paho client and the
+        pending-publish table), hence the checks: without them the normal path is taken.
+        """
+        client = self._client
+        if (
+            client is None
+            or not self._connected.is_set()
+            or len(self._queue) != 1
+            or self._inflight
+            or self._sent_early
+            or (self._spool is not None and len(self._spool))
+        ):
+            return
+        paho = getattr(client, "_client", None)
+        pending = getattr(client, "_pending_publishes", None)
+        if paho is None or not isinstance(pending, dict):
+            return
+        item = self._queue[0]
+        payload = item.msg.with_publication(published_at=self._wall()).to_json()
+        # Without a register-write callback paho writes the packet at once (its own path
+        # for clients without an external loop); restoring the callback afterwards, and
+        # registering a writer only if bytes are left (socket buffer full), leaves the
+        # event loop's writer bookkeeping as aiomqtt expects it.
+        reg = paho.on_socket_register_write
+        paho.on_socket_register_write = None
+        try:
+            info = paho.publish(str(self.segment_topic), payload, 1, False)
+        except Exception:  # any trouble: the sender task will do it the normal way
+            return
+        finally:
+            paho.on_socket_register_write = reg
+            if paho.want_write():
+                paho._registered_write = False
+                paho._call_socket_register_write()
+        if info.rc != 0 or info.mid in pending:
+            return
+        item.ack = asyncio.Event()
+        pending[info.mid] = item.ack
+        self._queue.popleft()
+        self._sent_early.append(item)
 
     def submit_angles(self, t: np.ndarray, angles: np.ndarray) -> None:
         """Buffer joint angles ``t`` (n,) s, ``angles`` (n, 4) deg for the angles topic.
@@ -297,9 +347,10 @@ class TrackerPublisher:
         self._keep_undelivered()
 
     def _keep_undelivered(self) -> None:
-        left = [i.msg for i in self._inflight if i.spool_offset is None]
+        left = [i.msg for i in self._inflight + self._sent_early if i.spool_offset is None]
         left += [i.msg for i in self._queue]
         self._inflight.clear()
+        self._sent_early.clear()
         self._queue.clear()
         if not left:
             return
@@ -424,12 +475,18 @@ class TrackerPublisher:
 
     def _return_inflight(self) -> None:
         # unacknowledged items go back to the head of the queue, in order
-        mem = [i for i in self._inflight if i.spool_offset is None]
+        for it in self._sent_early:
+            it.ack = None
+        mem = [i for i in self._inflight + self._sent_early if i.spool_offset is None]
+        self._sent_early.clear()
         self._queue.extendleft(reversed(mem))
         self._inflight.clear()
 
     def _take_batch(self) -> list[_Item]:
         n = self.settings.window
+        if self._sent_early:
+            early, self._sent_early = self._sent_early, []
+            return early
         if self._spool is not None and len(self._spool):
             return [_Item(m, off) for off, m in self._spool.read(n)]
         batch: list[_Item] = []
@@ -492,7 +549,11 @@ class TrackerPublisher:
         now = self._wall()
         pubs = [
             asyncio.ensure_future(
-                client.publish(topic, it.msg.with_publication(published_at=now).to_json(), qos=1)
+                asyncio.wait_for(it.ack.wait(), 2 * self.broker.connect_timeout_s)
+                if it.ack is not None
+                else client.publish(
+                    topic, it.msg.with_publication(published_at=now).to_json(), qos=1
+                )
             )
             for it in batch
         ]

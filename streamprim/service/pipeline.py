@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 RATE_FRAMES = 1024
+SEND_TURNS = 6
 
 
 @dataclass(frozen=True, eq=False)
@@ -345,7 +346,13 @@ async def run_tracker(
                     lst.on_samples(chunk)
                     if chunk.faults:
                         lst.on_fault(f"{chunk.faults} serial faults")
-                dispatch(pipeline.push(chunk), started)
+                step = pipeline.push(chunk)
+                dispatch(step, started)
+                if step.segments:
+                    # let the publisher put the segment on the wire before the next chunk
+                    # is processed (it needs a few loop turns: wake, publish, socket write)
+                    for _ in range(SEND_TURNS):
+                        await asyncio.sleep(0)
         finally:
             stopper.cancel()
             with contextlib.suppress(Exception):
