@@ -159,3 +159,34 @@ def test_damage_never_yields_shifted_records(stream: Damaged, cuts: list[int]) -
         confirmed = i + 1 < n and i + 1 in stream.head_ok and i + 1 not in stream.garbage_before
         if follows or confirmed or i == n - 1:
             assert i in rec, f"intact binary record {i} lost"
+
+
+@SETTINGS
+@given(
+    which=st.sampled_from(LISTS),
+    seed=st.integers(0, 2**32 - 1),
+    edits=st.lists(
+        st.tuples(st.integers(0, 300), st.sampled_from(list(b" -0123456789.\r\nE+x\x00"))),
+        max_size=6,
+    ),
+)
+def test_bulk_and_single_candidate_checks_agree(
+    which: tuple[Format, str], seed: int, edits: list[tuple[int, int]]
+) -> None:
+    # runs of records are validated in bulk with lookup tables, single candidates column by
+    # column (for the rejection reason): both must accept exactly the same records
+    from fastrak.codec import _Layout
+
+    fmt, ol = which
+    rf = RecordFormat(OutputList.parse(ol), fmt, Units.CM)
+    rng = np.random.default_rng(seed)
+    rows = np.array(
+        [np.frombuffer(encode_record(1, _values(rf, rng), rf), np.uint8) for _ in range(8)]
+    )
+    for pos, byte in edits:
+        rows[pos % 8, (pos // 8) % rf.length] = byte
+    lay = _Layout((1,), rf)
+    fast, _ = lay.check(rows)
+    exact = np.array([lay.check(r[None, :], precise=True)[0][0] for r in rows])
+    assert ((fast == rf.length) == (exact == rf.length)).all()
+    assert ((fast == -1) == (exact == -1)).all()

@@ -71,6 +71,36 @@ _CLS[_SPACE] = 0
 _CLS[_MINUS] = 1
 _CLS[48:58] = 2
 _P10 = np.array([10.0**k for k in range(23)])
+# 5 classes for the fast integer-part check: space, minus, non-zero digit, zero, other
+_CLS5 = np.full(256, 4, np.int64)
+_CLS5[_SPACE] = 0
+_CLS5[_MINUS] = 1
+_CLS5[49:58] = 2
+_CLS5[48] = 3
+
+
+def _int_part_ok(classes: Sequence[int]) -> bool:
+    """The rule of C's %7.2f / %7.4f integer part, on 5-class codes: spaces, an optional
+    minus, then digits, no leading zero (one zero before the point is fine)."""
+    kind = [(0, 1, 2, 2, 3)[c] for c in classes]  # space 0, minus 1, digit 2, other 3
+    ni = len(kind)
+    if 3 in kind or kind[-1] != 2:
+        return False
+    for j in range(1, ni):
+        if kind[j] < kind[j - 1] or (kind[j] == 1 and kind[j - 1] == 1):
+            return False
+    return all(not (classes[j] == 3 and (j == 0 or kind[j - 1] != 2)) for j in range(ni - 1))
+
+
+def _int_part_table(ni: int) -> NDArray[np.bool_]:
+    """Validity of every integer part of ``ni`` characters, indexed by sum(class * 5**j)."""
+    import itertools
+
+    out = np.zeros(5**ni, bool)
+    for combo in itertools.product(range(5), repeat=ni):
+        out[sum(c * 5**j for j, c in enumerate(combo))] = _int_part_ok(combo)
+    return out
+
 
 _BULK_BYTES = 1 << 18
 
@@ -124,20 +154,21 @@ REASONS = ("truncated", "malformed", "terminator", "implausible", "unconfirmed",
 
 
 class _Layout:
-    """One station's record layout, compiled into lookup tables for vectorised checks.
+    """The record layout of the stations sharing one format, compiled into lookup tables
+    for vectorised checks (the station column accepts any of ``stations``).
 
     Everything is gathers and small reductions on ``(k, L)`` uint8 blocks (no BLAS: a
     matrix product on these shapes is slower than indexing, and spins threads).
     """
 
-    def __init__(self, station: int, fmt: RecordFormat) -> None:
-        self.station = station
+    def __init__(self, stations: Iterable[int], fmt: RecordFormat) -> None:
+        self.stations = tuple(stations)
         self.fmt = fmt
         self.length = L = fmt.length
         self.nvalues = V = fmt.value_count
         allowed = np.zeros((L, 256), bool)
         allowed[0, _ZERO] = True
-        allowed[1, ord(str(station))] = True
+        allowed[1, [0x30 + s for s in self.stations]] = True
         allowed[2, [b for b in range(256) if _STATUS_OK[b]]] = True
         # digit-coded values (ASCII fields, stylus): 6 digit columns each (padded with
         # column 0, which always holds '0' and gets weight 0), and up to 4 sign columns
@@ -281,6 +312,9 @@ class _Layout:
         self.sign_cols = np.array(sign_cols, ip).reshape(-1, 4)
         self.div = np.array(div)
         self.int_groups = [np.array(g, ip) for g in (fixed, fixed4) if g]
+        self.int_tables = [
+            (_int_part_table(g.shape[1]), 5 ** np.arange(g.shape[1])) for g in self.int_groups
+        ]
         self.ext_vals = np.array(ext_vals, ip)
         self.ext_pos = np.searchsorted(self.dig_vals, self.ext_vals)
         self.ext_exp_cols = np.array(ext_exp_cols, ip).reshape(-1, 2)
@@ -296,17 +330,25 @@ class _Layout:
         self.bounded = np.flatnonzero(np.isfinite(lo))
         self.norm_groups = [np.array(g, ip) for g in norm_groups]
 
-    def check(self, R: U8) -> tuple[I64, F64]:
+    def check(self, R: U8, *, precise: bool = False) -> tuple[I64, F64]:
         """Validate ``k`` candidate records at once.
 
-        ``R``: ``(k, L)`` uint8. Returns ``fail`` ``(k,)``: the first failing column, ``L``
-        when the record is valid, :data:`FAIL_IMPLAUSIBLE` when the bytes are well formed but
-        the values are not plausible; and ``values`` ``(k, V)`` float64 (garbage in rows
-        that fail).
+        ``R``: ``(k, L)`` uint8. Returns ``fail`` ``(k,)``: ``L`` when the record is valid,
+        :data:`FAIL_IMPLAUSIBLE` when the bytes are well formed but the values are not
+        plausible, else a failing column — the first one when ``precise`` (which the
+        rejection reason needs), otherwise possibly the start of the failing field; and
+        ``values`` ``(k, V)`` float64 (garbage in rows that fail). Which rows are valid
+        does not depend on ``precise``.
         """
         k, L = R.shape
         bad = ~np.take(self.allowed_flat, R + self.col_base)
-        for ic in self.int_groups:
+        if not precise:
+            for ic, (table, pw) in zip(self.int_groups, self.int_tables, strict=True):
+                ok = table[(_CLS5[R[:, ic]] * pw).sum(axis=2)]  # (k, nf)
+                if not ok.all():
+                    rows, fields = np.nonzero(~ok)
+                    bad[rows, ic[fields, 0]] = True
+        for ic in self.int_groups if precise else ():
             # the integer part must read: spaces, an optional minus, digits without a
             # leading zero (C's %7.2f / %7.4f); a violation marks the later column
             chars = R[:, ic]  # (k, nf, ni)
@@ -428,14 +470,21 @@ class DecoderStats:
 
 @dataclass
 class _Run:
-    """Accepted records of one layout found in one scan."""
+    """Consecutive accepted records of one layout found in one scan."""
 
     layout: _Layout
-    offsets: I64  # (k,) stream offsets of first bytes
+    src: bytes  # the scanned bytes the records lie in
+    starts: I64  # (k,) positions of their first bytes in ``src``
+    base: int  # stream offset of src[0]
     values: F64  # (k, V)
+    stations: NDArray[np.int8]  # (k,)
     errors: U8  # (k,)
-    raw: U8  # (k, L)
     times: F64 | None = None  # (k,) read times, set before the chunk table is pruned
+
+    @property
+    def offsets(self) -> I64:
+        out: I64 = self.starts + self.base
+        return out
 
 
 @dataclass(frozen=True)
@@ -583,11 +632,17 @@ class Decoder:
             if s not in STATIONS:
                 raise OutputListError(f"stations are 1-4; got {s}")
         self.formats: dict[int, RecordFormat] = dict(sorted(formats.items()))
-        self._layouts: dict[int, _Layout] = {}
-        cache: dict[RecordFormat, dict[int, _Layout]] = {}
+        groups: dict[RecordFormat, list[int]] = {}
         for s, rf in self.formats.items():
-            self._layouts[ord(str(s))] = _Layout(s, rf)
-            cache.setdefault(rf, {})[s] = self._layouts[ord(str(s))]
+            groups.setdefault(rf, []).append(s)
+        self._layouts: dict[int, _Layout] = {}
+        for rf, sts in groups.items():
+            lay = _Layout(sts, rf)
+            for s in sts:
+                self._layouts[0x30 + s] = lay
+        # one format for every station (the usual case): any run of records is a uniform
+        # (k, L) block, whatever the order of the stations in it
+        self._uniform = len(groups) == 1
         self._order = tuple(self.formats)
         fmts = {rf.format for rf in self.formats.values()}
         units = {rf.units for rf in self.formats.values()}
@@ -705,11 +760,11 @@ class Decoder:
                         continue
                     break
                 if self._anchored and n - pos >= 2 * L:
-                    got = self._bulk(arr, pos, n, lay, runs)
+                    got = self._bulk(data, arr, pos, n, lay, runs)
                     if got:
                         pos = got
                         continue
-                fail, vals = lay.check(arr[pos : pos + L][None, :])
+                fail, vals = lay.check(arr[pos : pos + L][None, :], precise=True)
                 fc = int(fail[0])
                 if fc == L:
                     if self.confirm and (lay.weak or not self._anchored):
@@ -725,13 +780,15 @@ class Decoder:
                     runs.append(
                         _Run(
                             lay,
-                            np.array([self._base + pos], np.int64),
+                            data,
+                            np.array([pos], np.int64),
+                            self._base,
                             vals,
+                            np.array([data[pos + 1] - 0x30], np.int8),
                             arr[pos + 2 : pos + 3].copy(),
-                            arr[pos : pos + L][None, :].copy(),
                         )
                     )
-                    self._accept_stations((lay.station,))
+                    self._accept_stations((data[pos + 1] - 0x30,))
                     pos += L
                     self._anchored = True
                     continue
@@ -861,18 +918,64 @@ class Decoder:
         self.stats.replies += 1
         return end
 
-    def _bulk(self, arr: U8, pos: int, n: int, first: _Layout, runs: list[_Run]) -> int:
-        """Validate a run of records in the predicted station order at once.
+    def _bulk(
+        self, data: bytes, arr: U8, pos: int, n: int, first: _Layout, runs: list[_Run]
+    ) -> int:
+        """Validate a run of records at once; return the new position (0: nothing taken,
+        the caller checks the candidate alone). Only ever accepts what the one-by-one path
+        would accept, in the same order."""
+        if self._uniform:
+            return self._bulk_uniform(data, arr, pos, n, first, runs)
+        return self._bulk_cycle(data, arr, pos, n, first, runs)
 
-        Returns the new position (0 if nothing was accepted: the caller checks the
-        candidate alone). Only ever accepts what the one-by-one path would accept.
-        """
-        cycle = self._cycle if first.station in self._cycle else self._order
-        i0 = cycle.index(first.station)
-        slots = [self._layouts[ord(str(s))] for s in cycle[i0:] + cycle[:i0]]
+    def _grow(self, m: int, k: int) -> None:
+        # grow the batch while the stream is clean, start small again after damage, so the
+        # cost follows the good records taken, not the bytes looked at
+        self._bulk_rows = min(self._bulk_rows * 2, 1 << 16) if m == k else 4
+
+    def _bulk_uniform(
+        self, data: bytes, arr: U8, pos: int, n: int, lay: _Layout, runs: list[_Run]
+    ) -> int:
+        L = lay.length
+        k = min((n - pos) // L, self._bulk_rows, max(2, _BULK_BYTES // L))
+        if k < 2:
+            return 0
+        R = arr[pos : pos + k * L].reshape(k, L)
+        fail, vals = lay.check(R)
+        ok = fail == L
+        m = k if ok.all() else int(ok.argmin())
+        self._grow(m, k)
+        if self.confirm and lay.weak:
+            m -= 1  # the last one waits for the next header (checked one by one)
+        if m <= 0:
+            return 0
+        stations = (R[:m, 1] - 0x30).astype(np.int8)
+        runs.append(
+            _Run(
+                lay,
+                data,
+                pos + L * np.arange(m, dtype=np.int64),
+                self._base,
+                vals[:m],
+                stations,
+                R[:m, 2].copy(),
+            )
+        )
+        self._accept_stations(stations[-2 * len(self._order) :].tolist())
+        self._anchored = True
+        return pos + m * L
+
+    def _bulk_cycle(
+        self, data: bytes, arr: U8, pos: int, n: int, first: _Layout, runs: list[_Run]
+    ) -> int:
+        """Stations with different output lists: predict the station order from the last
+        cycle seen and check each station's column of the batch."""
+        st0 = data[pos + 1] - 0x30
+        cycle = self._cycle if st0 in self._cycle else self._order
+        i0 = cycle.index(st0)
+        order = cycle[i0:] + cycle[:i0]
+        slots = [self._layouts[0x30 + s] for s in order]
         period = sum(lay.length for lay in slots)
-        # grow the batch while predictions hold, shrink it when they fail, so a stream whose
-        # station order keeps changing costs no more than checking records one by one
         k = min((n - pos) // period, self._bulk_rows, max(1, _BULK_BYTES // period))
         if k < 1 or (k == 1 and len(slots) == 1):
             return 0
@@ -882,32 +985,39 @@ class Decoder:
         checked: list[tuple[F64, int]] = []
         off = 0
         for j, lay in enumerate(slots):
-            fail, vals = lay.check(R[:, off : off + lay.length])
-            valid[:, j] = fail == lay.length
+            block = R[:, off : off + lay.length]
+            fail, vals = lay.check(block)
+            valid[:, j] = (fail == lay.length) & (block[:, 1] == 0x30 + order[j])
             checked.append((vals, off))
             off += lay.length
         flat = valid.reshape(-1)
         m = int(flat.size if flat.all() else flat.argmin())
-        self._bulk_rows = min(self._bulk_rows * 2, 1 << 16) if m == flat.size else 4
+        self._grow(m, flat.size)
         if self.confirm and any(lay.weak for lay in slots):
-            m -= 1  # the last one waits for the next header (checked one by one)
+            m -= 1
         if m <= 0:
             return 0
-        rows_full, rem = divmod(m, ns)
-        for j, lay in enumerate(slots):
-            rows = rows_full + (1 if j < rem else 0)
-            if rows == 0:
-                continue
-            vals, off = checked[j]
-            L = lay.length
-            starts = pos + off + period * np.arange(rows, dtype=np.int64)
-            block = R[:rows, off : off + L]
+        # one run per record, in stream order (this path is rare: mixed output lists)
+        p = pos
+        for i in range(m):
+            row, j = divmod(i, ns)
+            vals, _ = checked[j]
+            lay = slots[j]
             runs.append(
-                _Run(lay, starts + self._base, vals[:rows], block[:, 2].copy(), block.copy())
+                _Run(
+                    lay,
+                    data,
+                    np.array([p], np.int64),
+                    self._base,
+                    vals[row : row + 1],
+                    np.array([order[j]], np.int8),
+                    arr[p + 2 : p + 3].copy(),
+                )
             )
-        self._accept_stations(slots[i % ns].station for i in range(max(0, m - 2 * ns), m))
+            p += lay.length
+        self._accept_stations(order[i % ns] for i in range(max(0, m - 2 * ns), m))
         self._anchored = True
-        return pos + rows_full * period + sum(slots[j].length for j in range(rem))
+        return p
 
     def _accept_stations(self, stations: Iterable[int]) -> None:
         cur = self._cur_cycle
@@ -950,66 +1060,53 @@ class Decoder:
             return []
         self._count(runs)
         out: list[Record] = []
+        chr_ = _CHR
         for r in runs:
-            k = len(r.offsets)
+            k = len(r.starts)
             times = r.times.tolist() if r.times is not None else [math.nan] * k
             fmt = r.layout.fmt
-            station = r.layout.station
+            L = r.layout.length
+            src = r.src
+            base = r.base
             out.extend(
-                Record(station, _CHR[e], tuple(v), fmt, raw.tobytes(), None if t != t else t, o)
-                for e, v, raw, t, o in zip(
+                Record(s, chr_[e], tuple(v), fmt, src[p : p + L], None if t != t else t, p + base)
+                for s, e, v, p, t in zip(
+                    r.stations.tolist(),
                     r.errors.tolist(),
                     r.values.tolist(),
-                    r.raw,
+                    r.starts.tolist(),
                     times,
-                    r.offsets.tolist(),
                     strict=True,
                 )
             )
-        if len(runs) > 1:
-            out.sort(key=_by_offset)
         return out
 
     def _table(self, runs: list[_Run]) -> RecordTable:
         if not runs:
             return _empty_table(self.units)
         self._count(runs)
-        offsets = np.concatenate([r.offsets for r in runs])
-        order = np.argsort(offsets, kind="stable")
-        n = len(offsets)
-        station = np.concatenate(
-            [np.full(len(r.offsets), r.layout.station, np.int8) for r in runs]
-        )[order]
-        errors = np.concatenate([r.errors for r in runs])[order]
         from fastrak.outputlist import QUANTITY_COUNT
 
+        n = sum(len(r.starts) for r in runs)
         quantities: dict[str, F64] = {}
         start = 0
         for r in runs:
-            k = len(r.offsets)
+            k = len(r.starts)
             for q, (a, b) in r.layout.fmt._slices.items():
                 if q not in quantities:
                     quantities[q] = np.full((n, QUANTITY_COUNT[q]), np.nan)
                 quantities[q][start : start + k] = r.values[:, a:b]
             start += k
-        for q in quantities:
-            quantities[q] = quantities[q][order]
-        offs = offsets[order]
-        times = np.concatenate(
-            [r.times if r.times is not None else np.full(len(r.offsets), np.nan) for r in runs]
-        )[order]
         return RecordTable(
-            t=times,
-            station=station,
-            error=errors,
-            offset=offs,
+            t=np.concatenate(
+                [r.times if r.times is not None else np.full(len(r.starts), np.nan) for r in runs]
+            ),
+            station=np.concatenate([r.stations for r in runs]),
+            error=np.concatenate([r.errors for r in runs]),
+            offset=np.concatenate([r.offsets for r in runs]),
             quantities=quantities,
             units=self.units,
         )
-
-
-def _by_offset(r: Record) -> int:
-    return r.offset
 
 
 def decode_bytes(

@@ -852,6 +852,8 @@ class PtyEmulator:
         self.path: str | None = None
         self.overrun_bytes = 0
         self.ports_created = 0
+        self.write_log: list[tuple[float, bytes]] | None = None
+        """Set to a list to record (clock time after the write, bytes) of every write."""
         self._master: int | None = None
         self._slave: int | None = None
         self._stop = threading.Event()
@@ -901,6 +903,8 @@ class PtyEmulator:
             try:
                 n = os.write(master, out)
                 self.overrun_bytes += len(out) - n
+                if self.write_log is not None:
+                    self.write_log.append((self.clock.now(), out[:n]))
             except BlockingIOError:
                 self.overrun_bytes += len(out)  # nobody reads: the bytes are lost
             except OSError as exc:
