@@ -7,7 +7,7 @@ scratch directory laid out like a clone of the repository (``docs/``, ``docker/`
 and a real Mosquitto broker as ``$STREAMPRIM_BROKER``; ``mqtt://localhost:1883`` in a
 command means that broker. The markers after the language word (docs/development.md):
 
-* ``sh``: run, as one bash script (``set -e``); it must exit 0 within two minutes;
+* ``sh``: run, as one bash script (``bash -e``, as pasted into a shell: a pipe's status is its last command's); it must exit 0 within two minutes;
 * ``sh background``: a command that runs until stopped. It is started, the test waits for
   its first line of output (it is ready), runs the page's next ``sh`` block, then sends
   SIGINT (Ctrl-C) and expects a clean exit (0 or 130, no traceback);
@@ -307,7 +307,7 @@ def _run_page(page: Path, work: Path, broker: Mosquitto) -> int:
             began = time.monotonic()
             try:
                 res = subprocess.run(
-                    ["bash", "-e", "-o", "pipefail", "-c", script],
+                    ["bash", "-e", "-c", script],
                     cwd=work,
                     env=env,
                     capture_output=True,
