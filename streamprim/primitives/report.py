@@ -216,8 +216,12 @@ def figure_z(run: EvaluationRun, out: Path) -> str:
         ax.axhline(thr, color="tab:red", ls="--", lw=1, label=f"threshold {thr:.3g}")
     for s in p.segments:
         ax.axvspan(p.t[s.start], p.t[s.end - 1], color="tab:blue", alpha=0.15)
+    # log scale: the threshold sits orders of magnitude below the strokes' peaks
+    ax.set_yscale("log")
+    floor = float(thr) / 100 if thr else 1e-2
+    ax.set_ylim(floor, max(float(z.max()) * 2, floor * 10))
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("z ((deg/s)$^2$)")
+    ax.set_ylabel("z ((deg/s)$^2$, log scale)")
     ax.set_title(f"{p.name}: z over time, segments shaded ({run.model.settings.segmenter})")
     ax.legend(loc="upper right")
     fig.tight_layout()
