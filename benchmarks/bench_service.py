@@ -8,7 +8,8 @@ functions below them return plain dicts and can be called on their own::
 
 Latencies are measured on one host clock (``time.perf_counter``, CLOCK_MONOTONIC on Linux):
 from the moment the bytes (or samples) of the record that closes a segment are handed to
-the pipeline, to the moment a subscriber in another process (its own MQTT connection) has received and validated the segment, through a real Mosquitto on loopback.
+the pipeline, to the moment a subscriber in another process (its own MQTT connection) has
+received and validated the segment, through a real Mosquitto on loopback.
 """
 
 from __future__ import annotations
@@ -282,16 +283,20 @@ def _capture_throughput(rec: Any, model: Any, work: Path, repeat: int) -> dict[s
     path = work / "long.capture"
     write_capture_of(rec, path)
 
-    def once() -> float:
+    def once() -> tuple[float, float]:
         t0 = time.perf_counter()
         src = CaptureSource(path, Pacer(None))
+        t_dec = time.perf_counter() - t0
         pipe = TrackerPipeline("bench", model, stations=src.stations)
         asyncio.run(run_tracker(src, pipe, [CollectListener()]))
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, t_dec
 
+    runs = [once() for _ in range(repeat)]
     return {
-        "capture_s": statistics.median(once() for _ in range(repeat)),
+        "capture_s": statistics.median(r[0] for r in runs),
+        "capture_decode_s": statistics.median(r[1] for r in runs),
         "capture_bytes": path.stat().st_size,
+        "capture_reads": len(rec) // 4,
     }
 
 
