@@ -224,3 +224,17 @@ def test_corpus_angle_error_stays_small(subject: int, stimulus: int) -> None:
     assert np.array_equal(t, item.truth_t)
     rms = np.sqrt(np.mean(wrapped(angles, item.truth_angles) ** 2, axis=0))
     assert np.all(rms < [2.0, 2.5, 5.0, 3.0]), rms
+
+
+def test_no_frame_lands_in_a_wrong_minimum() -> None:
+    """Every frame of a corpus recording, solved with its true calibration, fits its sensors
+    to noise level (a wrong local minimum of the fit leaves cm residuals and tens of degrees
+    of humeral rotation: this recording once had such frames)."""
+    item = generate_item(6, 16, seed=0)
+    assert item.truth_shoulder is not None
+    cal = Calibration(tuple(item.truth_shoulder[0]), item.anthropometry)
+    stage = OnlineIK(cal)
+    out = IKChunk.concatenate([stage.process_detailed(item.recording.frames()), stage.flush()])
+    assert out.residual_cm.max() < 0.6
+    rms = np.sqrt(np.mean(wrapped(out.angles, item.truth_angles) ** 2, axis=0))
+    assert np.all(rms < [1.0, 1.0, 2.0, 1.5]), rms

@@ -50,6 +50,7 @@ from streamprim.kinematics.inverse import (
     _check_sensors,
     _r_apply,
     _rt_apply,
+    fit_residual_cm,
     solve_fixed,
 )
 from streamprim.kinematics.model import Anthropometry
@@ -400,6 +401,14 @@ def _shoulder_candidates(p1: FloatArray, r_nominal: float) -> list[FloatArray]:
     return cands
 
 
+POSE_ITERATIONS = 4
+"""Gauss-Newton iterations when a frame's pose is solved afresh during calibration."""
+
+REFRESH_EVERY = 5
+"""During the fit, every frame's pose is solved afresh every this many iterations (and at
+the end), keeping what fits better: a frame stuck in a wrong minimum cannot leave it in the
+joint fit, and would bend the arm's geometry toward it."""
+
 KNOT_SPACING_S = 1.5
 """During calibration the shoulder centre is a piecewise-linear curve with knots this far apart."""
 
@@ -546,11 +555,34 @@ def _bundle_adjust(
     prm: _Params,
     prior: _Prior,
     iterations: int,
+    poses: tuple[FloatArray, FloatArray] | None = None,
+    rounds: int = 2,
 ) -> tuple[_Params, FloatArray, FloatArray, float]:
-    """Levenberg-Marquardt over globals and every frame's pose. Returns the fit and cost."""
-    geom = prm.geometry()
-    r, er = solve_fixed(p - (w @ prm.knots)[:, None, :], geom)
+    """Levenberg-Marquardt over globals and every frame's pose. Returns the fit and cost.
+
+    ``poses``: a start for the frames' ``(R, er)`` (default: solved with ``prm``'s arm).
+    ``rounds``: how many times a converged fit may start again after its frames were
+    re-solved into better minima.
+    """
+    if poses is None:
+        r, er = solve_fixed(p - (w @ prm.knots)[:, None, :], prm.geometry(), POSE_ITERATIONS)
+    else:
+        r, er = poses
     ng = prior.a.shape[1]
+
+    def refresh_poses(
+        prm_: _Params, r_: FloatArray, er_: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        # a frame whose pose sits in a wrong minimum cannot leave it while everything is
+        # fitted jointly: solve every frame afresh with the current arm, keep what fits better
+        pr_ = p - (w @ prm_.knots)[:, None, :]
+        g_ = prm_.geometry()
+        r_new, er_new = solve_fixed(pr_, g_, iterations=POSE_ITERATIONS)
+        better = fit_residual_cm(pr_, r_new, er_new, g_) < fit_residual_cm(pr_, r_, er_, g_)
+        return (
+            np.where(better[:, None, None], r_new, r_),
+            np.where(better, er_new, er_),
+        )
 
     def cost_of(prm_: _Params, r_: FloatArray, er_: FloatArray) -> float:
         m, _ = prm_.geometry().model_points(er_)
@@ -562,7 +594,10 @@ def _bundle_adjust(
     mu = 1e-3
     done = False
     eye4 = np.eye(4)
-    for _ in range(iterations):
+    for it in range(iterations):
+        if it % REFRESH_EVERY == REFRESH_EVERY - 1:
+            r, er = refresh_poses(prm, r, er)
+            cost = cost_of(prm, r, er)
         e, jl, jg = _ba_system(p, w, prm, r, er)
         x = prm.vector()
         jlt = np.swapaxes(jl, 1, 2)
@@ -606,6 +641,10 @@ def _bundle_adjust(
             mu *= 10.0
         if not improved or done:
             break
+    r2, er2 = refresh_poses(prm, r, er)
+    if rounds > 1 and cost_of(prm, r2, er2) < cost * (1.0 - 1e-6):
+        # frames moved to better minima: let the arm settle on them
+        return _bundle_adjust(p, w, prm, prior, iterations, (r2, er2), rounds - 1)
     return prm, r, er, cost
 
 

@@ -29,6 +29,10 @@ the previous frame's value and ``hr`` takes the rest of the rotation. Near it (n
 anatomical range ``saa <= 85``) sfe and hr turn fast; a path straight through it swaps to
 the other side of the chart (sfe and hr jump by 180), as any three-angle chart must somewhere.
 
+Import names from this module (``from streamprim.kinematics.inverse import IKSolver``): the
+package re-exports the function :func:`inverse`, so the attribute
+``streamprim.kinematics.inverse`` is that function, not this module.
+
 Shoulder drift (paper section 5.2: the shoulder is the origin, so its slow sway must be
 removed): with tracking on, each frame also gives a measurement of the shoulder centre
 (the 7-parameter fit: rotation, er, centre), weighted by how well that frame determines it;
@@ -57,8 +61,14 @@ FloatArray = NDArray[np.float64]
 SINGULAR_COS_SAA = 1e-6
 """``cos(saa)`` below which the pose counts as singular (sfe held, hr takes the rest)."""
 
-INIT_ITERATIONS = 3
-"""Gauss-Newton iterations from the closed-form start (angles, shoulder fixed)."""
+INIT_ITERATIONS = 2
+"""Gauss-Newton iterations from the closed-form start (angles, shoulder fixed) before the
+shoulder is freed: straight from the start the 7-parameter fit can slide into a wrong
+minimum (measured on the corpus: a few frames with cm residuals); one is enough there."""
+
+RETRY_RESIDUAL_CM = 1.0
+"""A frame whose final fit is worse than this (RMS, cm) is solved again from a fresh
+closed-form start about the filtered shoulder, and the better fit is kept."""
 
 TRACK_ITERATIONS = 3
 """Gauss-Newton iterations of the 7-parameter fit that measures the shoulder centre."""
@@ -97,19 +107,29 @@ def _skew(v: FloatArray) -> FloatArray:
 
 
 def _expmap(w: FloatArray) -> FloatArray:
-    """Rotation vectors ``(n, 3)`` (rad) -> rotation matrices ``(n, 3, 3)`` (Rodrigues)."""
-    th2 = np.sum(w * w, axis=-1)
+    """Rotation vectors ``(n, 3)`` (rad) -> rotation matrices ``(n, 3, 3)`` (Rodrigues).
+
+    ``R = I + a [w]x + b [w]x^2`` with ``[w]x^2 = w w^T - |w|^2 I``.
+    """
+    th2 = np.einsum("ni,ni->n", w, w)
     th = np.sqrt(th2)
     small = th < 1e-6
     ths = np.where(small, 1.0, th)
     # series below 1e-6 rad: exact to rounding there
     a = np.where(small, 1.0 - th2 / 6.0, np.sin(ths) / ths)
     b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / (ths * ths))
-    k = _skew(w)
-    out = np.einsum("n,nij->nij", a, k) + np.einsum("n,nij->nij", b, k @ k)
-    out[:, 0, 0] += 1.0
-    out[:, 1, 1] += 1.0
-    out[:, 2, 2] += 1.0
+    out = b[:, None, None] * (w[:, :, None] * w[:, None, :])
+    aw = a[:, None] * w
+    out[:, 0, 1] -= aw[:, 2]
+    out[:, 0, 2] += aw[:, 1]
+    out[:, 1, 0] += aw[:, 2]
+    out[:, 1, 2] -= aw[:, 0]
+    out[:, 2, 0] -= aw[:, 1]
+    out[:, 2, 1] += aw[:, 0]
+    d = 1.0 - b * th2
+    out[:, 0, 0] += d
+    out[:, 1, 1] += d
+    out[:, 2, 2] += d
     return np.asarray(out, dtype=np.float64)
 
 
@@ -217,71 +237,69 @@ def _initial_pose(p: FloatArray, geom: ArmGeometry) -> tuple[FloatArray, FloatAr
     return best_r, best_er
 
 
+def _normal_equations(
+    m: FloatArray, g: FloatArray, e: FloatArray, tracked: bool
+) -> tuple[FloatArray, FloatArray]:
+    """Gauss-Newton normal equations ``H (n, k, k)``, ``J^T e (n, k)`` for residuals
+    ``e = m - R^T p`` (upper-arm frame) with the right perturbation ``R <- R exp([d]x)``:
+    ``J_i = [-[m_i]x, dm_i/d(er)]`` (``k = 4``), plus ``I`` for a shoulder increment given in
+    the upper-arm frame (``k = 7``)."""
+    n = m.shape[0]
+    k = 7 if tracked else 4
+    jac = np.zeros((n, 4, 3, k))
+    jac[:, :, 0, 1] = m[:, :, 2]
+    jac[:, :, 0, 2] = -m[:, :, 1]
+    jac[:, :, 1, 0] = -m[:, :, 2]
+    jac[:, :, 1, 2] = m[:, :, 0]
+    jac[:, :, 2, 0] = m[:, :, 1]
+    jac[:, :, 2, 1] = -m[:, :, 0]
+    jac[:, :, :, 3] = g
+    if tracked:
+        jac[:, :, 0, 4] = 1.0
+        jac[:, :, 1, 5] = 1.0
+        jac[:, :, 2, 6] = 1.0
+    j2 = jac.reshape(n, 12, k)
+    h = np.einsum("nki,nkj->nij", j2, j2)
+    b = np.einsum("nki,nk->ni", j2, e.reshape(n, 12))
+    return h, b
+
+
 def _gn_step_fixed(
     p: FloatArray, r: FloatArray, er: FloatArray, geom: ArmGeometry
 ) -> tuple[FloatArray, FloatArray]:
     """One Gauss-Newton step on (rotation, er) with the shoulder fixed at the origin."""
     m, g = geom.model_points(er)
-    e = m - _rt_apply(r, p)  # residual in the upper-arm frame
-    mm = np.sum(m * m, axis=-1)  # (n, 4)
-    h = np.empty((p.shape[0], 4, 4))
-    h[:, :3, :3] = -np.einsum("nki,nkj->nij", m, m)
-    sm = np.sum(mm, axis=1)
-    for i in range(3):
-        h[:, i, i] += sm
-    mg = np.sum(_cross(m, g), axis=1)
-    h[:, :3, 3] = mg
-    h[:, 3, :3] = mg
-    h[:, 3, 3] = np.sum(g * g, axis=(1, 2))
-    b = np.empty((p.shape[0], 4))
-    b[:, :3] = np.sum(_cross(m, e), axis=1)
-    b[:, 3] = np.sum(g * e, axis=(1, 2))
+    h, b = _normal_equations(m, g, m - _rt_apply(r, p), tracked=False)
     x = np.asarray(np.linalg.solve(h, -b[:, :, None])[:, :, 0], dtype=np.float64)
     return r @ _expmap(x[:, :3]), er + x[:, 3]
 
 
 def _gn_step_tracked(
-    p: FloatArray, s: FloatArray, r: FloatArray, er: FloatArray, geom: ArmGeometry
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    p: FloatArray,
+    s: FloatArray,
+    r: FloatArray,
+    er: FloatArray,
+    geom: ArmGeometry,
+    info: bool = False,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray | None]:
     """One Gauss-Newton step on (rotation, er, shoulder centre ``s`` (n, 3)).
 
     ``p`` are the sensors in body axes (not shoulder-relative). Returns the updated
-    ``(s, R, er)`` and the shoulder's information ``trace(H_ss)/3`` (Schur complement, per
-    unit noise variance, ``(n, 3, 3)`` body axes) at the linearisation point.
+    ``(s, R, er)`` and, with ``info``, the shoulder's information (Schur complement of the
+    normal equations, per unit noise variance, ``(n, 3, 3)`` body axes) at the
+    linearisation point.
     """
-    n = p.shape[0]
     m, g = geom.model_points(er)
-    e = m - _rt_apply(r, p - s[:, None, :])
-    h = np.zeros((n, 7, 7))
-    h[:, :3, :3] = -np.einsum("nki,nkj->nij", m, m)
-    sm = np.sum(np.sum(m * m, axis=-1), axis=1)
-    for i in range(3):
-        h[:, i, i] += sm
-    mg = np.sum(_cross(m, g), axis=1)
-    h[:, :3, 3] = mg
-    h[:, 3, :3] = mg
-    h[:, 3, 3] = np.sum(g * g, axis=(1, 2))
-    # shoulder increment expressed in the upper-arm frame (sigma, ds = R sigma): J_sigma = I
-    msum = _skew(np.sum(m, axis=1))
-    h[:, :3, 4:] = msum
-    h[:, 4:, :3] = np.swapaxes(msum, 1, 2)
-    gs = np.sum(g, axis=1)
-    h[:, 3, 4:] = gs
-    h[:, 4:, 3] = gs
-    for i in range(4, 7):
-        h[:, i, i] = 4.0
-    b = np.empty((n, 7))
-    b[:, :3] = np.sum(_cross(m, e), axis=1)
-    b[:, 3] = np.sum(g * e, axis=(1, 2))
-    b[:, 4:] = np.sum(e, axis=1)
+    h, b = _normal_equations(m, g, m - _rt_apply(r, p - s[:, None, :]), tracked=True)
     x = np.asarray(np.linalg.solve(h, -b[:, :, None])[:, :, 0], dtype=np.float64)
-    # information on the shoulder centre: H_ss - H_sx H_xx^-1 H_xs
-    hxs = h[:, :4, 4:]
-    schur = h[:, 4:, 4:] - np.einsum("nji,njk->nik", hxs, np.linalg.solve(h[:, :4, :4], hxs))
-    # back to body axes: R H R^T
-    info = r @ schur @ np.swapaxes(r, 1, 2)
+    out_info: FloatArray | None = None
+    if info:
+        # H_ss - H_sx H_xx^-1 H_xs, then back to body axes: R H R^T
+        hxs = h[:, :4, 4:]
+        schur = h[:, 4:, 4:] - np.einsum("nji,njk->nik", hxs, np.linalg.solve(h[:, :4, :4], hxs))
+        out_info = np.asarray(r @ schur @ np.swapaxes(r, 1, 2), dtype=np.float64)
     ds = _r_apply(r, x[:, None, 4:])[:, 0, :]
-    return s + ds, r @ _expmap(x[:, :3]), er + x[:, 3], info
+    return s + ds, r @ _expmap(x[:, :3]), er + x[:, 3], out_info
 
 
 def fit_residual_cm(p: FloatArray, r: FloatArray, er: FloatArray, geom: ArmGeometry) -> FloatArray:
@@ -485,23 +503,34 @@ class IKSolver:
         tracking = self.calibration.tracking
         if not tracking.enabled:
             s = np.broadcast_to(self.shoulder_, (n, 3)).copy()
-            r, er = solve_fixed(p - s[:, None, :], geom)
+            r, er = solve_fixed(p - s[:, None, :], geom, INIT_ITERATIONS + FINAL_ITERATIONS)
         else:
             # each frame's own shoulder measurement, started from the filtered centre at
             # the last block boundary (drift within a block is a fraction of a mm; starting
             # from the calibrated centre instead can be cm off late in a recording and land
             # in the wrong minimum)
             s_init = self.block_shoulder_
-            r, er = solve_fixed(p - s_init[None, None, :], geom)
+            r, er = solve_fixed(p - s_init[None, None, :], geom, iterations=INIT_ITERATIONS)
             s_meas = np.broadcast_to(s_init, (n, 3)).copy()
-            info = np.zeros((n, 3, 3))
-            for _ in range(TRACK_ITERATIONS):
-                s_meas, r, er, info = _gn_step_tracked(p, s_meas, r, er, geom)
+            info: FloatArray | None = None
+            for it in range(TRACK_ITERATIONS):
+                last = it == TRACK_ITERATIONS - 1
+                s_meas, r, er, info = _gn_step_tracked(p, s_meas, r, er, geom, info=last)
+            assert info is not None
             resid = fit_residual_cm(p - s_meas[:, None, :], r, er, geom)
             s = self._filter(s_meas, info, resid, t, n)
             for _ in range(FINAL_ITERATIONS):
                 r, er = _gn_step_fixed(p - s[:, None, :], r, er, geom)
         resid = fit_residual_cm(p - s[:, None, :], r, er, geom)
+        bad = np.flatnonzero(resid > RETRY_RESIDUAL_CM)
+        if bad.size:
+            # a wrong minimum (or a glitch): start that frame afresh and keep the better fit
+            pb = p[bad] - s[bad][:, None, :]
+            r2, er2 = solve_fixed(pb, geom, iterations=INIT_ITERATIONS + FINAL_ITERATIONS)
+            resid2 = fit_residual_cm(pb, r2, er2, geom)
+            better = resid2 < resid[bad]
+            idx = bad[better]
+            r[idx], er[idx], resid[idx] = r2[better], er2[better], resid2[better]
         angles, self.last_sfe_ = angles_from_rotation(r, er, self.last_sfe_)
         self.frames_ += n
         if self.frames_ % BLOCK_FRAMES == 0:
