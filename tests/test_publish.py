@@ -410,3 +410,40 @@ def test_nodelay_option_is_tcp_nodelay() -> None:
     from streamprim.publish.broker import NODELAY_OPTION
 
     assert NODELAY_OPTION == (socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+
+@pytest.mark.broker
+def test_angles_are_batched_at_qos_0(mosquitto: Mosquitto) -> None:
+    import numpy as np
+
+    from streamprim.publish.subscriber import AnglesEvent
+
+    broker = BrokerSettings.from_url(mosquitto.url)
+
+    async def main() -> list[dict[str, Any]]:
+        sub = Subscriber(broker, tracker="arm1", kinds=("angles",))
+        got: list[dict[str, Any]] = []
+        seen = asyncio.Event()
+
+        async def consume() -> None:
+            async for ev in sub.events():
+                if isinstance(ev, AnglesEvent):
+                    got.append(ev.payload)
+                    seen.set()
+
+        task = asyncio.create_task(consume())
+        await asyncio.wait_for(sub.subscribed.wait(), 10)
+        settings = fast(angles=True, angles_interval_s=0.05)
+        async with TrackerPublisher(broker, "arm1", settings) as pub:
+            assert await pub.wait_connected(5)
+            t = np.arange(6) / 30.0
+            pub.submit_angles(t[:3], np.ones((3, 4)))
+            pub.submit_angles(t[3:], 2 * np.ones((3, 4)))
+            await asyncio.wait_for(seen.wait(), 10)
+        task.cancel()
+        return got
+
+    got = asyncio.run(main())
+    assert got[0]["schema"] == "streamprim.angles/1"
+    assert len(got[0]["t"]) == len(got[0]["angles"]) == 6
+    assert got[0]["angles"][5] == [2.0, 2.0, 2.0, 2.0]

@@ -23,6 +23,7 @@ from streamprim.service.clock import ManualClock, Pacer
 from streamprim.service.config import resolve
 from streamprim.service.listeners import CollectListener, PublisherListener
 from streamprim.service.pipeline import TrackerPipeline, run_tracker
+from streamprim.service.replay import replay
 from streamprim.service.sources import RecordingSource, StationChunk
 
 
@@ -244,3 +245,73 @@ def test_stop_finishes_the_segment_in_progress_and_goes_offline(mosquitto: Mosqu
     assert 1 <= len(sent) < len(batch)  # stopped early
     assert status["segments"] == len(sent)
     assert status["queue_depth"] == 0
+
+
+def test_a_raw_capture_replays_as_its_decoded_recording(tmp_path: Path) -> None:
+    """Bytes as the FASTRAK sends them (ASCII, 0.01 cm) through the driver's decoder give
+    the segments that `streamprim decode` + `classify` give on the same capture."""
+    from streamprim.service.sources import CaptureSource, write_capture_of
+
+    model = PrimitiveModel.load(model_path())
+    cap = tmp_path / "session.raw"
+    write_capture_of(read_recording(corpus_paths()[0]), cap)
+    csv = tmp_path / "session.csv"
+    res = subprocess.run(
+        [sys.executable, "-m", "streamprim", "decode", str(cap), "-o", str(csv)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 0, res.stderr
+    batch = classify_recording(read_recording(csv), model, tracker="arm1")
+
+    async def go() -> list[SegmentMessage]:
+        col = CollectListener()
+        await run_tracker(CaptureSource(cap, Pacer(None)), TrackerPipeline("arm1", model), [col])
+        return col.segments
+
+    got = asyncio.run(go())
+    assert len(got) >= 2
+    assert [_strip_rate(comparable(m)) for m in got] == [_strip_rate(comparable(m)) for m in batch]
+
+
+@pytest.mark.broker
+def test_several_trackers_in_one_process_each_with_its_own_seq(mosquitto: Mosquitto) -> None:
+    from streamprim.publish.subscriber import SegmentEvent, StatusEvent, Subscriber
+
+    cfg = resolve(
+        {"--broker": mosquitto.url, "--model": str(model_path()), "--tracker": "lab"},
+        {},
+        tracker_default="replay",
+    )
+    paths = list(corpus_paths())
+
+    async def main() -> tuple[dict[str, list[int]], dict[str, str]]:
+        sub = Subscriber(cfg.broker, tracker="+", kinds=("segment", "status"))
+        seqs: dict[str, list[int]] = {}
+        states: dict[str, str] = {}
+        changed = asyncio.Event()
+
+        async def consume() -> None:
+            async for ev in sub.events():
+                if isinstance(ev, SegmentEvent):
+                    seqs.setdefault(ev.message.tracker, []).append(ev.message.seq)
+                elif isinstance(ev, StatusEvent):
+                    states[ev.topic.tracker] = ev.state
+                changed.set()
+
+        task = asyncio.create_task(consume())
+        await asyncio.wait_for(sub.subscribed.wait(), 10)
+        rc = await replay(cfg, paths, speed=None, publish=True, print_segments=False, parallel=True)
+        assert rc == 0
+        while set(states) != {"lab-1", "lab-2"} or set(states.values()) != {"offline"}:
+            changed.clear()
+            await asyncio.wait_for(changed.wait(), 10)
+        task.cancel()
+        return seqs, states
+
+    seqs, _ = asyncio.run(main())
+    model = PrimitiveModel.load(model_path())
+    for tid, path in zip(("lab-1", "lab-2"), paths, strict=True):
+        n = len(classify_recording(read_recording(path), model))
+        assert seqs[tid] == list(range(n))

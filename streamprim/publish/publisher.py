@@ -303,6 +303,8 @@ class TrackerPublisher:
         while self._angles_n > 1200 and len(self._angles) > 1:
             old_t, _ = self._angles.popleft()
             self._angles_n -= len(old_t)
+        if time.monotonic() - self._last_angles >= self.settings.angles_interval_s:
+            self._wake.set()  # a batch is due: wake the sender
 
     def notify_status(self) -> None:
         """Ask for a status publication soon (after a fault or a recovery)."""
