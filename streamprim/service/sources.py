@@ -289,7 +289,7 @@ class LiveSource:
                 self._faults = 0
                 if not good and not faults:
                     continue
-                t = np.fromiter((r.t for r in good), np.float64, len(good))  # type: ignore[misc]
+                t = np.fromiter((r.t for r in good), np.float64, len(good))
                 st = np.fromiter((r.station for r in good), np.int8, len(good))
                 xyz = np.array([r.position_cm for r in good], dtype=np.float64).reshape(-1, 3)
                 yield StationChunk(t, st, xyz, arrived=arrived, faults=faults)
