@@ -292,8 +292,11 @@ def test_broker_killed_and_restarted_mid_stream_loses_no_seq(mosquitto: Mosquitt
 
 
 @pytest.mark.broker
-def test_durable_session_receives_what_was_published_while_away(mosquitto: Mosquitto) -> None:
-    broker = BrokerSettings.from_url(mosquitto.url)
+@pytest.mark.parametrize("protocol", ["5", "3.1.1"])
+def test_durable_session_receives_what_was_published_while_away(
+    mosquitto: Mosquitto, protocol: str
+) -> None:
+    broker = BrokerSettings.from_url(mosquitto.url, protocol=protocol)
 
     async def main() -> None:
         # both subscribe once, then go away
