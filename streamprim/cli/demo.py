@@ -389,7 +389,8 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
         signals = stack.enter_context(_DemoSignals(stop))
         async with contextlib.AsyncExitStack() as astack:
             broker = await astack.enter_async_context(demo_broker(work, args.broker))
-            model = load_model(args.model)
+            model_file = _model_file(args.model)
+            model = load_model(str(model_file))
             tracker = await astack.enter_async_context(
                 simulated_tracker(work, seconds=seconds, seed=args.seed)
             )
@@ -426,7 +427,7 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
                                 "seq %d: classified %.1f ms after the closing record, "
                                 "received %.1f ms after that",
                                 msg.seq,
-                                (probe.classified_at[msg.seq] - closed) * 1e3,  # type: ignore[operator]
+                                (probe.classified_at[msg.seq] - closed) * 1e3,
                                 (ev.received_mono - probe.classified_at[msg.seq]) * 1e3,
                             )
                         segments_file.write(msg.to_json() + "\n")
@@ -439,7 +440,9 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
             await _wait_for(sub.subscribed.wait(), 10, "the demo subscriber to subscribe")
 
             # -- the mirror: the humanoid plays each received segment
-            mirror = await astack.enter_async_context(demo_mirror(broker.settings, model, video))
+            mirror = await astack.enter_async_context(
+                demo_mirror(broker.settings, model_file, video, work)
+            )
 
             # -- the daemon on the simulated tracker's port
             source = tracker.open_source()
@@ -539,6 +542,12 @@ class _DemoSignals:
             loop.remove_signal_handler(sig)
 
 
+def _model_file(spec: str) -> Path:
+    from streamprim.resources import model_path
+
+    return model_path() if spec in ("default", "") else Path(spec)
+
+
 def _warm_up(pipeline: Any, model: Any) -> None:
     """Classify and rebuild one synthetic segment before the stream starts.
 
@@ -582,106 +591,169 @@ async def _wait_until(
 
 
 class DemoMirror:
-    """The humanoid mirror (streamprim.sim.mirror.run_mirror) as a task of the demo."""
+    """`streamprim mirror` as a child process of the demo.
 
-    def __init__(self, broker: BrokerSettings, model: Any, video: Path | None) -> None:
+    In a process of its own the humanoid's physics and the software rendering of its video
+    use the second core and leave the daemon's and the subscriber's timing alone, as a
+    consumer on another machine would. Its ``--json`` output says when each segment has
+    been played; its ``--angles`` log (every simulation step: seq, desired and executed
+    angles) gives the tracking error. It runs in its own session, so Ctrl-C reaches the
+    demo only, which stops it (SIGINT: it finishes the video) once the arm has played what
+    was published.
+    """
+
+    def __init__(
+        self, broker: BrokerSettings, model_file: Path, video: Path | None, work: Path
+    ) -> None:
         self.broker = broker
-        self.model = model
+        self.model_file = model_file
         self.video = video
+        self.work = work
         self.note = ""
-        self.parts: list[Any] = []
-        self.player: Any = None
-        self.ready = asyncio.Event()
-        self.stopping = asyncio.Event()
-        self.task: asyncio.Task[Any] | None = None
+        self.angles = work / "mirror-angles.csv"
+        self.played = 0
+        self.proc: asyncio.subprocess.Process | None = None
+        self._stderr: list[str] = []
+        self._ready = asyncio.Event()
+        self._readers: list[asyncio.Task[None]] = []
+
+    def _command(self, video: Path | None) -> list[str]:
+        cmd = [
+            sys.executable,
+            "-m",
+            "streamprim",
+            "-q",
+            "mirror",
+            "--broker",
+            self.broker.url,
+            "--mqtt-protocol",
+            self.broker.protocol,
+            "--tracker",
+            DEMO_TRACKER,
+            "--model",
+            str(self.model_file),
+            "--angles",
+            str(self.angles),
+            "--json",
+        ]
+        if video is not None:
+            h, w = VIDEO_SIZE
+            cmd += ["--render", str(video), "--fps", f"{VIDEO_FPS:g}", "--size", f"{w}x{h}"]
+        return cmd
+
+    async def _spawn(self, video: Path | None) -> bool:
+        """Start it; True once it is subscribed, False if it exited first."""
+        self._ready.clear()
+        self._stderr.clear()
+        self.proc = await asyncio.create_subprocess_exec(
+            *self._command(video),
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
+            start_new_session=True,  # Ctrl-C is the demo's to handle
+        )
+        assert self.proc.stdout is not None
+        assert self.proc.stderr is not None
+        self._readers = [
+            asyncio.create_task(self._read_stdout(self.proc.stdout)),
+            asyncio.create_task(self._read_stderr(self.proc.stderr)),
+        ]
+        exited = asyncio.ensure_future(self.proc.wait())
+        ready = asyncio.ensure_future(self._ready.wait())
+        await asyncio.wait({exited, ready}, timeout=60, return_when="FIRST_COMPLETED")
+        for f in (exited, ready):
+            f.cancel()
+        return self._ready.is_set()
+
+    async def _read_stdout(self, stream: asyncio.StreamReader) -> None:
+        async for raw in stream:
+            with contextlib.suppress(ValueError):
+                if "played" in json.loads(raw):
+                    self.played += 1
+
+    async def _read_stderr(self, stream: asyncio.StreamReader) -> None:
+        async for raw in stream:
+            line = raw.decode(errors="replace").rstrip()
+            self._stderr.append(line)
+            if line.startswith("mirroring tracker"):
+                self._ready.set()
+            elif line and not line.startswith("stopping"):
+                log.info("mirror: %s", line)
+
+    def _why(self) -> str:
+        errors = [ln for ln in self._stderr if "error" in ln.lower()]
+        return (errors or self._stderr or ["it exited"])[-1]
 
     async def start(self) -> None:
         from streamprim.errors import SimulationError
-        from streamprim.sim.mirror import FrameWorker, MirrorOutputs, MirrorSettings, run_mirror
 
-        parts = self.parts
-
-        class Outputs(MirrorOutputs):
-            def feed(self, ex: Any) -> None:
-                if len(ex):
-                    parts.append(ex)
-                super().feed(ex)
-
-        def make_outputs(sim: Any) -> MirrorOutputs:
-            outputs = Outputs(fps=VIDEO_FPS)
-            if self.video is not None:
-                try:
-                    outputs.frames = FrameWorker(
-                        sim.humanoid, self.video, fps=VIDEO_FPS, size=VIDEO_SIZE, camera="right_arm"
-                    )
-                except SimulationError as exc:
-                    self.note = f"no video: {exc}"
-                    self.video = None
-            return outputs
-
-        def on_ready(player: Any) -> None:
-            self.player = player
-            self.ready.set()
-
-        self.task = asyncio.create_task(
-            run_mirror(
-                self.broker,
-                MirrorSettings(tracker=DEMO_TRACKER),
-                model=self.model,
-                model_candidates=[],
-                make_outputs=make_outputs,
-                on_ready=on_ready,
-                stop=self.stopping,
-            ),
-            name="demo-mirror",
-        )
-        ready = asyncio.ensure_future(self.ready.wait())
-        done, _ = await asyncio.wait({ready, self.task}, timeout=30, return_when="FIRST_COMPLETED")
-        if self.task in done:
-            ready.cancel()
-            self.task.result()  # raises what stopped it
-        if not self.ready.is_set():
-            ready.cancel()
-            raise SimulationError("the mirror did not start within 30 s")
+        if await self._spawn(self.video):
+            return
+        if self.video is not None:
+            # most often the OpenGL back end: go on without the video, and say why
+            self.note = f"no video: {self._why()}"
+            self.video = None
+            if await self._spawn(None):
+                return
+        raise SimulationError(f"the mirror did not start: {self._why()}")
 
     async def finish(
-        self, segments: int, within_s: float = 20.0, hurry: asyncio.Event | None = None
+        self, segments: int, within_s: float = 30.0, hurry: asyncio.Event | None = None
     ) -> None:
         """Let the arm play ``segments`` segments to their end, then stop and close the video."""
-        p = self.player
-
-        def played() -> bool:
-            return bool(p.counters.played >= segments and p.now >= p.busy_until)
-
-        if p is not None:
-            await _wait_until(played, within_s, hurry)
+        await _wait_until(lambda: self.played >= segments, within_s, hurry)
         await self.stop()
 
     async def stop(self) -> None:
         """End the mirror; the video is complete when this returns."""
-        if self.task is None:
+        import signal
+
+        proc = self.proc
+        if proc is None:
             return
-        self.stopping.set()
-        # closing the video writer joins its thread: rendering may still be catching up
-        await self.task
+        if proc.returncode is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                await asyncio.wait_for(proc.wait(), 120)  # rendering may be catching up
+            except TimeoutError:
+                proc.kill()
+                await proc.wait()
+        for t in self._readers:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        if proc.returncode not in (0, None) and not self.note:
+            self.note = f"the mirror exited with status {proc.returncode}: {self._why()}"
+        self.proc = None
 
     def tracking(self) -> dict[str, Any] | None:
-        from streamprim.sim.simulator import Execution
+        """RMS of executed minus desired angles while segments played (deg), from the log."""
+        import numpy as np
 
-        if not self.parts:
+        from streamprim import JOINTS
+
+        try:
+            data = np.loadtxt(self.angles, delimiter=",", skiprows=1, ndmin=2)
+        except (OSError, ValueError):
             return None
-        ex = Execution.concatenate(self.parts)
-        inside = ex.tracking(in_segments_only=True)
-        if inside.samples == 0:
+        inside = data[data[:, 1] >= 0] if data.size else data
+        if inside.shape[0] == 0:
             return None
-        return inside.to_dict()
+        err = inside[:, 6:10] - inside[:, 2:6]
+        rms = np.sqrt(np.mean(err**2, axis=0))
+        return {
+            "rms_deg": {j: float(v) for j, v in zip(JOINTS, rms, strict=True)},
+            "rms_overall_deg": float(np.sqrt(np.mean(err**2))),
+            "max_abs_deg": {
+                j: float(v) for j, v in zip(JOINTS, np.abs(err).max(axis=0), strict=True)
+            },
+            "samples": int(inside.shape[0]),
+        }
 
 
 @contextlib.asynccontextmanager
 async def demo_mirror(
-    broker: BrokerSettings, model: Any, video: Path | None
+    broker: BrokerSettings, model_file: Path, video: Path | None, work: Path
 ) -> AsyncIterator[DemoMirror]:
-    m = DemoMirror(broker, model, video)
+    m = DemoMirror(broker, model_file, video, work)
     await m.start()
     try:
         yield m
