@@ -111,7 +111,9 @@ def decode_throughput(
 
 
 def real_capture_throughput(api: str = "table", repeat: int = 5) -> dict[str, Any]:
-    """Records/s on the shared real capture (672 kB, 11,793 records, 7 damaged)."""
+    """Records/s on the shared real capture (672 kB, 11,793 records, 7 damaged), fed as
+    4 KiB reads one by one (``table``/``records``: as the live driver would) or all reads
+    in one call (``replay``: ``feed_table_many``, what ``decode_capture`` does)."""
     from fastrak.codec import Decoder
     from fastrak.outputlist import Units
 
@@ -124,7 +126,9 @@ def real_capture_throughput(api: str = "table", repeat: int = 5) -> dict[str, An
     def run() -> None:
         dec = Decoder("0,2,0,0,11,1", units=Units.CM, stations=(1,))
         n = 0
-        for p in pieces:
+        if api == "replay":
+            n += len(dec.feed_table_many([(p, float(i)) for i, p in enumerate(pieces)]))
+        for p in pieces if api != "replay" else ():
             n += len(dec.feed_table(p)) if api == "table" else len(dec.feed(p))
         got["n"] = n + len(dec.flush())
         got["rejected"] = dec.stats.rejected_total
@@ -235,7 +239,7 @@ def bench_fastrak_decode(quick: bool, out: Path) -> dict[str, Any]:
                     "mb_per_s": r["mb_per_s"],
                 }
             )
-    cap = [real_capture_throughput(api, repeat=rep) for api in ("table", "records")]
+    cap = [real_capture_throughput(api, repeat=rep) for api in ("replay", "table", "records")]
     for c in cap:
         if "records_per_s" in c:
             rows.append(

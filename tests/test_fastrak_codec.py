@@ -461,3 +461,15 @@ def test_reply_encoders_and_parsers_agree() -> None:
         parse_station_states(err)
     with pytest.raises(ReplyError, match="55 bytes"):
         parse_status(Reply("S", 1, "3F0", b"21S3F0\r\n"))
+
+
+def test_feeding_many_chunks_at_once_is_the_same_as_one_by_one() -> None:
+    data = _damage(_stream(Format.ASCII, "2,4,1", 80), 47)
+    chunks = [(p, 100.0 + i) for i, p in enumerate(odd_chunks(data))]
+    one, many = Decoder(byte_time=1e-4), Decoder(byte_time=1e-4)
+    a = [r for p, t in chunks for r in one.feed(p, t)] + one.flush()
+    b = many.feed_many(chunks[:7]) + many.feed_many(chunks[7:]) + many.flush()
+    assert [(r.raw, r.t, r.offset) for r in a] == [(r.raw, r.t, r.offset) for r in b]
+    assert one.stats == many.stats
+    table = Decoder(byte_time=1e-4).feed_table_many(chunks)
+    assert table.t.tolist() == [r.t for r in a if r.offset < table.offset[-1] + 1]

@@ -181,6 +181,7 @@ class CaptureWriter:
 # decoding a whole capture
 
 PLAIN_DUMP_RATE_HZ = 120.0
+_BATCH_BYTES = 4 << 20  # decode a capture's reads a few MB at a time
 
 
 @dataclass
@@ -266,7 +267,16 @@ def decode_capture(
             dec = Decoder(use, format=fmt, units=un, byte_time=10.0 / baud)
         else:
             dec = Decoder(lists, format=fmt, units=un, stations=only, byte_time=10.0 / baud)
-        parts = [dec.feed_table(c.data, c.t if timed else None) for c in chunks]
+        parts = []
+        batch: list[tuple[bytes, float | None]] = []
+        size = 0
+        for c in chunks:
+            batch.append((c.data, c.t if timed else None))
+            size += len(c.data)
+            if size >= _BATCH_BYTES:
+                parts.append(dec.feed_table_many(batch))
+                batch, size = [], 0
+        parts.append(dec.feed_table_many(batch))
         parts.append(dec.flush_table())
         return RecordTable.concatenate(parts, dec.units), dec.stats, dec
 

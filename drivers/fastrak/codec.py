@@ -26,6 +26,7 @@ single candidate, so bulk and byte-wise decoding cannot disagree.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from collections.abc import Iterable, Mapping, Sequence
@@ -92,6 +93,7 @@ def _int_part_ok(classes: Sequence[int]) -> bool:
     return all(not (classes[j] == 3 and (j == 0 or kind[j - 1] != 2)) for j in range(ni - 1))
 
 
+@functools.cache
 def _int_part_table(ni: int) -> NDArray[np.bool_]:
     """Validity of every integer part of ``ni`` characters, indexed by sum(class * 5**j)."""
     import itertools
@@ -705,21 +707,43 @@ class Decoder:
         """Like :meth:`feed` but returns columns (fast for long captures)."""
         return self._table(self._push(data, t, final=False))
 
+    def feed_many(
+        self, chunks: Iterable[tuple[bytes | bytearray | memoryview, float | None]]
+    ) -> list[Record]:
+        """Feed several ``(data, read time)`` chunks and decode them in one scan (the same
+        records as feeding them one by one, fewer passes: for replaying captures)."""
+        for data, t in chunks:
+            self._append(data, t)
+        return self._records(self._push(b"", None, final=False))
+
+    def feed_table_many(
+        self, chunks: Iterable[tuple[bytes | bytearray | memoryview, float | None]]
+    ) -> RecordTable:
+        """:meth:`feed_many` as columns."""
+        for data, t in chunks:
+            self._append(data, t)
+        return self._table(self._push(b"", None, final=False))
+
     def flush_table(self) -> RecordTable:
         return self._table(self._push(b"", None, final=True))
 
     # --- internals -----------------------------------------------------------------
 
+    def _append(self, data: bytes | bytearray | memoryview, t: float | None) -> None:
+        n = len(data)
+        if not n:
+            return
+        start = self._base + len(self._buf)
+        self._buf += data
+        self.stats.bytes_in += n
+        if t is not None and t == t:
+            self._chunks.append((start, start + n, float(t)))
+
     def _push(
         self, data: bytes | bytearray | memoryview, t: float | None, final: bool
     ) -> list[_Run]:
         if data:
-            n = len(data)
-            start = self._base + len(self._buf)
-            self._buf += data
-            self.stats.bytes_in += n
-            if t is not None:
-                self._chunks.append((start, start + n, float(t)))
+            self._append(data, t)
         if not self._buf:
             return []
         return self._scan(final)
@@ -816,8 +840,10 @@ class Decoder:
             pos = nxt
             self._lose()
         stats.bytes_discarded += discarded
-        for run in runs:
-            run.times = self._times(run.offsets)
+        if runs:
+            ch = np.array(self._chunks) if self._chunks else None
+            for run in runs:
+                run.times = self._times(run.offsets, ch)
         if pos:
             del self._buf[:pos]
             self._base += pos
@@ -1035,16 +1061,18 @@ class Decoder:
                 return t - (end - 1 - offset) * self.byte_time
         return None
 
-    def _times(self, offsets: I64) -> F64:
-        if not self._chunks:
+    def _times(self, offsets: I64, ch: F64 | None) -> F64:
+        """Read times of the first bytes at ``offsets``, back-dated within their chunk;
+        ``ch``: the chunk table ``(c, 3)`` (start, end, t), None when no time came."""
+        if ch is None:
             return np.full(offsets.shape, np.nan)
-        ch = np.array(self._chunks)
         idx = np.searchsorted(ch[:, 0], offsets, side="right") - 1
         ok = idx >= 0
         idx = np.clip(idx, 0, None)
-        t = ch[idx, 2] - (ch[idx, 1] - 1 - offsets) * self.byte_time
+        t: F64 = ch[idx, 2] - (ch[idx, 1] - 1 - offsets) * self.byte_time
         inside = ok & (offsets < ch[idx, 1])
-        return np.where(inside, t, np.nan)
+        out: F64 = np.where(inside, t, np.nan)
+        return out
 
     def _count(self, runs: list[_Run]) -> None:
         st = self.stats
@@ -1063,20 +1091,25 @@ class Decoder:
         chr_ = _CHR
         for r in runs:
             k = len(r.starts)
-            times = r.times.tolist() if r.times is not None else [math.nan] * k
+            if r.times is None or np.isnan(r.times).all():
+                times: list[float | None] = [None] * k
+            else:
+                times = [None if t != t else t for t in r.times.tolist()]
             fmt = r.layout.fmt
             L = r.layout.length
             src = r.src
             base = r.base
+            starts = r.starts.tolist()
             out.extend(
-                Record(s, chr_[e], tuple(v), fmt, src[p : p + L], None if t != t else t, p + base)
-                for s, e, v, p, t in zip(
+                map(
+                    Record,
                     r.stations.tolist(),
-                    r.errors.tolist(),
-                    r.values.tolist(),
-                    r.starts.tolist(),
+                    [chr_[e] for e in r.errors.tolist()],
+                    map(tuple, r.values.tolist()),
+                    [fmt] * k,
+                    [src[p : p + L] for p in starts],
                     times,
-                    strict=True,
+                    [p + base for p in starts],
                 )
             )
         return out
