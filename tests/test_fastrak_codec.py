@@ -473,3 +473,14 @@ def test_feeding_many_chunks_at_once_is_the_same_as_one_by_one() -> None:
     assert one.stats == many.stats
     table = Decoder(byte_time=1e-4).feed_table_many(chunks)
     assert table.t.tolist() == [r.t for r in a if r.offset < table.offset[-1] + 1]
+
+
+def test_read_times_never_go_backwards() -> None:
+    # a burst of records read late is back-dated, but never before what came already
+    dec = Decoder(byte_time=0.001)
+    (r1,) = dec.feed(DEFAULT, t=10.0)
+    burst = dec.feed(DEFAULT * 5, t=10.01)
+    times = [r1.t] + [r.t for r in burst]
+    assert times == sorted(times)
+    assert burst[0].t == r1.t == pytest.approx(10.0 - 46 * 0.001)
+    assert burst[-1].t == pytest.approx(10.01 - 46 * 0.001)

@@ -589,7 +589,8 @@ class Decoder:
         byte-exact field check already rules out a false frame).
     byte_time:
         Seconds one byte takes on the line (10 / baud); used to back-date a record's time to
-        its first byte within a chunk. 0 gives every record its chunk's read time.
+        its first byte within a chunk (never before a record already returned: the times
+        are non-decreasing). 0 gives every record its chunk's read time.
     replies:
         Recognise ``2``-records (replies to commands) in the stream.
     """
@@ -619,6 +620,7 @@ class Decoder:
         self._replies: list[Reply] = []
         self._cur_cycle: list[int] = []
         self._cycle: tuple[int, ...] = ()
+        self._last_t = -math.inf
         self.configure(_formats_for(output_list, format, units, stations))
 
     # --- configuration -------------------------------------------------------------
@@ -843,7 +845,15 @@ class Decoder:
         if runs:
             ch = np.array(self._chunks) if self._chunks else None
             for run in runs:
-                run.times = self._times(run.offsets, ch)
+                t = self._times(run.offsets, ch)
+                # back-dating assumes the bytes of a read came at line rate; a burst of
+                # records read late (the line idles between ticks) could be dated before
+                # records already handed out: a record is never earlier than the last one
+                if ch is not None and not np.isnan(t).all():
+                    t = np.fmax(t, self._last_t)
+                    t = np.fmax.accumulate(t)
+                    self._last_t = float(np.nanmax(t))
+                run.times = t
         if pos:
             del self._buf[:pos]
             self._base += pos
