@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks._data import smoke
 from benchmarks._timing import measure
 
 
@@ -50,8 +51,8 @@ def bench_sim_speed(quick: bool, out: Path) -> dict[str, Any]:
     from streamprim.sim.servo import ServoConfig, servo_torque
     from streamprim.sim.simulator import ArmSimulator
 
-    duration = 5.0 if quick else 30.0
-    repeat = 3 if quick else 7
+    duration = 1.0 if smoke() else 5.0 if quick else 30.0  # smoke: the test suite's run
+    repeat = 1 if smoke() else 3 if quick else 7
     tl = _reaches(duration)
     sim = ArmSimulator(Humanoid(), ServoConfig())
 
@@ -145,7 +146,7 @@ def bench_sim_render(quick: bool, out: Path) -> dict[str, Any]:
     from streamprim.sim.render import HumanoidRenderer
 
     h = Humanoid()
-    n = 10 if quick else 60
+    n = 2 if smoke() else 10 if quick else 60
     poses = [h.rest_qpos((i * 2.5, 10.0, 0.0, 30.0)) for i in range(n)]
     res: dict[str, Any] = {"backend": os.environ.get("MUJOCO_GL")}
     rows = []
@@ -173,7 +174,9 @@ def bench_sim_tracking(quick: bool, out: Path) -> dict[str, Any]:
     from streamprim.sim.evaluation import corpus_tracking
 
     t = time.perf_counter()
-    res = corpus_tracking(quick=quick)
+    from streamprim.sim.evaluation import corpus_items
+
+    res = corpus_tracking(quick=quick, items=corpus_items(True)[:2] if smoke() else None)
     res["elapsed_eval_s"] = time.perf_counter() - t
     return res
 
