@@ -8,8 +8,9 @@ threshold calibrated as ``streamprim train`` does -> 400-D vectors.
 
 The IK of a corpus is the slow part (a functional calibration per recording, ~0.3 s), so the
 result is cached twice: in memory for the run, and on disk under ``<out>/.cache/`` as a
-plain ``.npz`` (no pickle) keyed by the corpus size, its seed and a hash of streamprim's
-source, so that any change to the code recomputes it. ``python -m benchmarks --fresh``
+plain ``.npz`` (no pickle) keyed by the corpus size, its seed and a hash of the source of
+the stages that make the segments (:data:`SEGMENT_SOURCES`), so that a change to that code
+recomputes it. ``python -m benchmarks --fresh``
 ignores the disk cache.
 
 Sizes by mode (``STREAMPRIM_BENCH_MODE``, set by the runner):
@@ -55,9 +56,26 @@ def smoke() -> bool:
     return mode() == "smoke"
 
 
+_SIZE: list[str] = []  # the size the running benchmark asked for (see begin)
+
+
+def begin(quick: bool) -> str:
+    """Called first by each benchmark with its ``quick`` argument: sets the size that
+    :func:`pick` and :func:`corpus_segments` use (smoke when the runner says so, else quick
+    or full as asked, so that a benchmark function called directly honours ``quick``)."""
+    size = "smoke" if smoke() else ("quick" if quick else "full")
+    _SIZE[:] = [size]
+    return size
+
+
+def size() -> str:
+    """The current size: the last :func:`begin`'s, else the runner's mode."""
+    return _SIZE[0] if _SIZE else mode()
+
+
 def pick(smoke: Any, quick: Any, full: Any) -> Any:
-    """The value for the current mode."""
-    return {"smoke": smoke, "quick": quick, "full": full}[mode()]
+    """The value for the current size (:func:`size`)."""
+    return {"smoke": smoke, "quick": quick, "full": full}[size()]
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,12 +129,23 @@ class CorpusSegments:
         return np.ascontiguousarray(self.vectors.reshape(n, 4, -1).transpose(0, 2, 1))
 
 
+SEGMENT_SOURCES = (
+    "streamprim/corpus.py",
+    "streamprim/recordings.py",
+    "streamprim/kinematics",
+    "streamprim/stages",
+    "streamprim/primitives",
+)
+"""The code that makes the corpus segments (what the cache key hashes)."""
+
+
 def source_hash() -> str:
-    """SHA-256 (16 hex digits) of the streamprim and fastrak sources: a cache key that
-    changes with any change to the code that produces the segments."""
+    """SHA-256 (16 hex digits) of :data:`SEGMENT_SOURCES`: a cache key that changes with
+    any change to the code that produces the segments."""
     h = hashlib.sha256()
-    for base in (ROOT / "streamprim", ROOT / "drivers" / "fastrak"):
-        for p in sorted(base.rglob("*.py")):
+    for rel in SEGMENT_SOURCES:
+        base = ROOT / rel
+        for p in sorted([base] if base.is_file() else base.rglob("*.py")):
             h.update(str(p.relative_to(ROOT)).encode())
             h.update(p.read_bytes())
     return h.hexdigest()[:16]
@@ -148,7 +177,7 @@ def corpus_segments(
     cache lives (``<out>/.cache``; no disk cache when None).
     """
     if subjects is None or stimuli is None:
-        subjects, stimuli = CORPUS_SIZES[mode()]
+        subjects, stimuli = CORPUS_SIZES[size()]
     key = (subjects, stimuli, seed)
     if key in _MEMO:
         return _MEMO[key]

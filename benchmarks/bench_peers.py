@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks._data import CorpusSegments, corpus_segments, pick, split_by_recording
+from benchmarks._data import CorpusSegments, begin, corpus_segments, pick, split_by_recording
 from benchmarks._timing import measure, once
 
 F = 30  # the paper's and the default model's number of eigenmovements
@@ -111,6 +111,7 @@ def _scores(y: np.ndarray, pred: np.ndarray) -> dict[str, float]:
 
 
 def bench_peers_classification(quick: bool, out: Path) -> dict[str, Any]:
+    begin(quick)
     from streamprim.primitives.classify import Classifier
 
     segs, train, test = _data(out)
@@ -275,6 +276,7 @@ def _timed(fn: Any) -> tuple[float, Any]:
 
 
 def bench_peers_representation(quick: bool, out: Path) -> dict[str, Any]:
+    begin(quick)
     from scipy.fft import dct, idct
 
     from streamprim.primitives.pca import fit_pca
@@ -427,6 +429,7 @@ def _plot_representation(out: Path, rows: list[dict[str, Any]]) -> list[str]:
 
 
 def bench_peers_rejection(quick: bool, out: Path) -> dict[str, Any]:
+    begin(quick)
     from sklearn.metrics import roc_auc_score, roc_curve
 
     segs, train, test = _data(out)
@@ -612,6 +615,7 @@ def verdict(cls: dict[str, Any], rep: dict[str, Any], rej: dict[str, Any]) -> di
 
 
 def bench_peers_verdict(quick: bool, out: Path) -> dict[str, Any]:
+    begin(quick)
     cls = _DONE.get("classification") or bench_peers_classification(quick, out)
     rep = _DONE.get("representation") or bench_peers_representation(quick, out)
     rej = _DONE.get("rejection") or bench_peers_rejection(quick, out)

@@ -21,12 +21,14 @@ core".
 
 from __future__ import annotations
 
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from benchmarks._data import corpus_segments, pick
+from benchmarks._data import begin, corpus_segments, pick
 from benchmarks._timing import loglog_slope, measure, once, peak_memory_mib
 
 FS = 30.0
@@ -65,6 +67,7 @@ def _fit_model(segs: Any, components: int = 30) -> Any:
 
 
 def bench_pipeline_stages(quick: bool, out: Path) -> dict[str, Any]:
+    begin(quick)
     from streamprim.kinematics import calibrate
     from streamprim.primitives.classify import Classifier
     from streamprim.primitives.model import OnlineSettings
@@ -280,6 +283,7 @@ def _variants(f: int, k: int) -> dict[str, Any]:
 
 
 def bench_pipeline_training(quick: bool, out: Path) -> dict[str, Any]:
+    begin(quick)
     from threadpoolctl import threadpool_limits
 
     from streamprim.primitives.model import PrimitiveModel
@@ -293,21 +297,32 @@ def bench_pipeline_training(quick: bool, out: Path) -> dict[str, Any]:
     whole: dict[str, Any] = {}
     rows: list[dict[str, Any]] = []
     for n in sizes:
+        print(f"[bench]   training: {n:,} segments", file=sys.stderr, flush=True)
         x = synthesise(segs.vectors, n, seed=n)
         with threadpool_limits(limits=1):
             pca = fit_pca(x)
             coeffs = (x - pca.mean) @ pca.eigenvectors[:, :f]
             for name, (kind, fn) in variants.items():
                 data = x if kind == "pca" else coeffs
-                rep = pick(1, 1, 3) if n <= 2_500 else 1
+                small = n <= 2_500
+                rep = pick(1, 1, 3) if small else 0
                 times, qual = [], None
                 for _ in range(rep):
                     dt, qual = once(lambda fn=fn, data=data: fn(data))
                     times.append(dt)
-                mem, _ = peak_memory_mib(lambda fn=fn, data=data: fn(data))
+                # Peak memory from one traced run. Above 2,500 segments (minutes of work)
+                # that run is also the timing; the traced / untraced time ratio at the
+                # smaller sizes shows what tracing costs (tracemalloc_overhead).
+                t0 = time.perf_counter()
+                mem, q2 = peak_memory_mib(lambda fn=fn, data=data: fn(data))
+                traced_s = time.perf_counter() - t0
+                if not small:
+                    times, qual = [traced_s], q2
                 results[name][n] = {
                     "s": float(np.median(times)),
-                    "runs": rep,
+                    "runs": len(times),
+                    "timed_under_tracemalloc": not small,
+                    "traced_s": traced_s,
                     "peak_mib": mem,
                     "quality": qual,
                 }
@@ -348,6 +363,12 @@ def bench_pipeline_training(quick: bool, out: Path) -> dict[str, Any]:
             }
         )
     slopes = {name: _slope(by_n) for name, by_n in results.items()}
+    overhead = [
+        r["traced_s"] / r["s"]
+        for by_n in results.values()
+        for r in by_n.values()
+        if not r["timed_under_tracemalloc"] and r["s"] > 0.05
+    ]
     slopes["PrimitiveModel.fit, whole"] = _slope(whole)
     figs = _plot_training(out, results, whole)
     prep = segs.timings
@@ -356,10 +377,15 @@ def bench_pipeline_training(quick: bool, out: Path) -> dict[str, Any]:
     summary = (
         f"Segment vectors synthesised from the {len(segs)} corpus segments "
         "(`synthesise`: resampled, rescaled, shifted and smoothly perturbed); f = 30, "
-        f"k = 100, single-threaded; median of {pick(1, 1, 3)} run(s) up to 2,500 segments, "
-        "one run above; "
-        "peak memory from tracemalloc in a separate run (what the fit allocates beyond its "
-        "input). Log-log slopes over sizes >= 2,500 (1 = linear): "
+        f"k = 100, single-threaded; median of {pick(1, 1, 3)} run(s) up to 2,500 segments; "
+        "peak memory (what the fit allocates beyond its input) from one run under "
+        "tracemalloc, which above 2,500 segments is also the timed run"
+        + (
+            f" (tracing costs x{np.median(overhead):.2f} in time where both were measured)"
+            if overhead
+            else ""
+        )
+        + ". Log-log slopes over sizes >= 2,500 (1 = linear): "
         + ", ".join(f"{n} {s:.2f}" for n, s in slopes.items())
         + f". Fastest at {max(sizes):,} segments: {best_pca} and {best_km}. "
         f"End to end, `streamprim train` also runs the IK: {prep['ik_filter_s']:.1f} s for "
@@ -373,6 +399,10 @@ def bench_pipeline_training(quick: bool, out: Path) -> dict[str, Any]:
         "variants": {n: {str(s): r for s, r in v.items()} for n, v in results.items()},
         "primitive_model_fit": {str(s): r for s, r in whole.items()},
         "loglog_slopes": slopes,
+        "tracemalloc_overhead": {
+            "median_traced_over_untraced": float(np.median(overhead)) if overhead else None,
+            "runs_compared": len(overhead),
+        },
         "corpus_prep": {**prep, "cached": segs.cached, "recordings": segs.recordings},
         "table": rows,
         "figures": figs,
