@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import statistics
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -224,8 +223,10 @@ def pty_latency(seconds: float = 3.0, stations: int = 4, fmt: str = "ascii") -> 
 
 
 def bench_fastrak_decode(quick: bool, out: Path) -> dict[str, Any]:
-    n = 50_000 if quick else 200_000
-    rep = 3 if quick else 7
+    from benchmarks._data import smoke
+
+    n = 5_000 if smoke() else 50_000 if quick else 200_000
+    rep = 1 if smoke() else 3 if quick else 7
     rows = []
     for fmt, ol in (("ascii", "2,4,1"), ("ascii", "2,1"), ("binary", "2,4,1"), ("binary", "2,1")):
         for api in ("table", "records"):
@@ -266,11 +267,13 @@ def bench_fastrak_decode(quick: bool, out: Path) -> dict[str, Any]:
 
 
 def bench_fastrak_latency(quick: bool, out: Path) -> dict[str, Any]:
+    from benchmarks._data import smoke
+
     rows = []
     for fmt in ("ascii", "binary"):
-        r = decode_latency(fmt, n=1000 if quick else 5000)
+        r = decode_latency(fmt, n=200 if smoke() else 1000 if quick else 5000)
         rows.append({"path": f"decoder feed(last byte), {fmt}", "unit": "us", **r["latency_us"]})
-    p = pty_latency(seconds=2.0 if quick else 6.0)
+    p = pty_latency(seconds=0.5 if smoke() else 2.0 if quick else 6.0)
     rows.append(
         {
             "path": "emulator write -> Fastrak.read() record, real pty",
@@ -298,8 +301,7 @@ if __name__ == "__main__":  # pragma: no cover
     import json
 
     res = {
-        "decode": bench_fastrak_decode(True, Path(".")),
-        "latency": bench_fastrak_latency(True, Path(".")),
+        "decode": bench_fastrak_decode(False, Path(".")),
+        "latency": bench_fastrak_latency(False, Path(".")),
     }
     print(json.dumps(res, indent=1, default=float))
-    _ = threading
