@@ -125,3 +125,80 @@ def test_default_clock_is_lsl_local_clock(tracker: str) -> None:
     assert before <= stamps[0] <= after
     assert stamps[1] - stamps[0] == pytest.approx(0.1, abs=1e-9)
     outlets.close()
+
+
+@pytest.mark.slow
+def test_replay_with_lsl_streams_angles_and_segment_markers(tracker: str, tmp_path: Any) -> None:
+    """`streamprim replay --lsl`: the daemon's listener wiring, read by inlets in this process."""
+    import os
+    import subprocess
+    import sys
+
+    from streamprim.corpus import generate_item
+
+    item = generate_item(1, 2, seed=0)
+    from streamprim.recordings import write_recording
+
+    rec = tmp_path / "rec.csv"
+    write_recording(rec, item.recording)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("STREAMPRIM_")}
+    proc = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "streamprim", "-q", "replay", str(rec), "--lsl", "--json"),
+            *("--speed", "4", "--tracker", tracker),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        angles_in = _inlet(f"streamprim/{tracker}/angles")
+        markers_in = _inlet(f"streamprim/{tracker}/segment")
+        samples: list[Any] = []
+        stamps: list[float] = []
+        markers: list[Any] = []
+        lost = {"angles": False, "markers": False}
+        quiet = 0  # empty pulls of both inlets since the replay ended
+        # pull until the replay has ended and nothing more comes (on loopback what was
+        # sent arrives within milliseconds), or both outlets are gone (LostError)
+        while not all(lost.values()) and quiet < 3:
+            before = len(samples) + len(markers)
+            for name, inlet, into, times in (
+                ("angles", angles_in, samples, stamps),
+                ("markers", markers_in, markers, None),
+            ):
+                if lost[name]:
+                    continue
+                try:
+                    got, ts = inlet.pull_chunk(timeout=0.1)
+                except pylsl.util.LostError:
+                    lost[name] = True
+                    continue
+                into += got
+                if times is not None:
+                    times += ts
+            ended = proc.poll() is not None
+            quiet = quiet + 1 if ended and len(samples) + len(markers) == before else 0
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    printed = [SegmentMessage.from_json(line) for line in out.splitlines() if line]
+    assert printed, "the replay produced no segment"
+    # angles: 4 channels at the stream's 30 Hz, device time differences kept on LSL's clock
+    arr = np.array(samples)
+    assert arr.ndim == 2
+    assert arr.shape[1] == 4
+    assert arr.shape[0] > 100
+    np.testing.assert_allclose(np.diff(stamps), 1 / 30, atol=2e-3)
+    # markers: the very messages the replay printed, with their LSL times
+    got = [SegmentMessage.from_dict(json.loads(p)) for (p,) in markers]
+    assert [m.seq for m in got] == [m.seq for m in printed][: len(got)]
+    # the last segment is closed at the end of the stream, as the outlets close
+    assert len(got) >= len(printed) - 1
+    for g in got:
+        (p,) = [m for m in printed if m.seq == g.seq]
+        assert g.to_dict() == p.to_dict()
