@@ -17,7 +17,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
-import resource
 import shutil
 import socket
 import statistics
@@ -71,6 +70,12 @@ def mosquitto() -> Iterator[str]:
         proc.terminate()
         proc.wait(5)
         shutil.rmtree(work, ignore_errors=True)
+
+
+def _rss_kib() -> int:
+    """Resident set size of this process now, KiB (Linux)."""
+    pages = int(Path("/proc/self/statm").read_text().split()[1])
+    return pages * (os.sysconf("SC_PAGE_SIZE") // 1024)
 
 
 def _corpus(n_subjects: int, n_stimuli: int, seed: int = 11) -> list[Any]:
@@ -461,16 +466,22 @@ def detection_delay(subjects: int = 2, stimuli: int = 10) -> dict[str, Any]:
 
 
 def capacity(
-    trackers: int, url: str | None = None, seconds: float = 20.0, core: int | None = 0
+    trackers: int,
+    url: str | None = None,
+    seconds: float = 20.0,
+    core: int | None = 0,
+    warmup_s: float = 10.0,
 ) -> dict[str, Any]:
     """``trackers`` concurrent 30 Hz streams in this process (pinned to one core), each with
     its own pipeline and MQTT connection, paced in real time, frame by frame; a subscriber
-    thread receives every segment. Latency percentiles (ms) from the closing frame's
+    process receives every segment. Latency percentiles (ms) from the closing frame's
     due time to receipt, the fraction of frames late by more than one frame period, and
-    memory per tracker (max RSS growth / trackers, MiB)."""
+    memory per tracker (max RSS growth / trackers, MiB). The first ``warmup_s`` of the
+    streams are left out of the figures: every tracker calibrates its IK on its first 5 s,
+    all at once, which stalls the core for a moment (a start-up cost, reported apart)."""
     if url is None:
         with mosquitto() as u:
-            return capacity(trackers, u, seconds, core)
+            return capacity(trackers, u, seconds, core, warmup_s)
     from streamprim.publish.broker import BrokerSettings
     from streamprim.publish.publisher import PublisherSettings
     from streamprim.service.clock import Pacer
@@ -487,9 +498,11 @@ def capacity(
         model = _model(items)
         rec = _long_recording(seconds, items)
         sub = _SubscriberProcess(url, "+")
-        rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        rss0 = _rss_kib()
         arrived: dict[tuple[str, int], float] = {}
-        lateness: list[float] = []
+        lateness: list[tuple[float, float]] = []
+        starts: list[float] = []
+        peak_rss = [0]
 
         class Paced(RecordingSource):
             def __init__(self, r: Any, phase: float) -> None:
@@ -500,12 +513,15 @@ def capacity(
                 r = self.recording
                 await asyncio.sleep(self.phase)  # spread the trackers over a frame period
                 t0, w0 = float(r.t[0]), time.perf_counter()
+                starts.append(w0)
                 for a in range(0, len(r), 4):
                     due = w0 + float(r.t[a + 3]) - t0
                     now = time.perf_counter()
                     if due > now:
                         await asyncio.sleep(due - now)
-                    lateness.append(time.perf_counter() - due)
+                    lateness.append((due, time.perf_counter() - due))
+                    if a == 4 * 450:  # 15 s in: every tracker calibrated and streaming
+                        peak_rss[0] = max(peak_rss[0], _rss_kib())
                     yield StationChunk(
                         r.t[a : a + 4], r.station[a : a + 4], r.xyz[a : a + 4], arrived=due
                     )
@@ -535,16 +551,23 @@ def capacity(
             )
             jobs.append(TrackerJob(Paced(rec, phase=(i / trackers) / 30.0), pipe, [lst]))
         t_start = time.perf_counter()
+        cpu0 = time.process_time()
         asyncio.run(serve(jobs, asyncio.Event()))
+        cpu = time.process_time() - cpu0
         wall = time.perf_counter() - t_start
-        rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        rss1 = peak_rss[0]
         sub.wait_for(len(arrived), 30)
         sub.close()
     finally:
         if old_aff is not None:
             os.sched_setaffinity(0, old_aff)
-    lat = [(sub.received[k] - t) * 1e3 for k, t in arrived.items() if k in sub.received]
-    late = sum(1 for x in lateness if x > 1 / 30) / max(1, len(lateness))
+    cut = min(starts, default=t_start) + warmup_s
+    lat = [(sub.received[k] - t) * 1e3 for k, t in arrived.items() if k in sub.received and t > cut]
+    warm = [x for due, x in lateness if due > cut]
+    late = sum(1 for x in warm if x > 1 / 30) / max(1, len(warm))
+    startup = [
+        (sub.received[k] - t) * 1e3 for k, t in arrived.items() if k in sub.received and t <= cut
+    ]
     return {
         "trackers": trackers,
         "stream_s": float(rec.t[-1] - rec.t[0]),
@@ -552,8 +575,14 @@ def capacity(
         "segments": len(arrived),
         "received": len(lat),
         "latency_ms": percentiles(lat, (50, 99)),
+        "startup_latency_ms_max": max(startup, default=float("nan")),
         "frames_late_fraction": late,
-        "mem_per_tracker_mib": (rss1 - rss0) / 1024 / trackers,
+        "loadavg_1min": os.getloadavg()[0],
+        # CPU time this process spent per tracker per second of stream (start-up included):
+        # what one tracker costs, whatever else the machine runs
+        "core_fraction_per_tracker": cpu / trackers / float(rec.t[-1] - rec.t[0]),
+        "trackers_per_core_from_cpu": trackers * float(rec.t[-1] - rec.t[0]) / cpu,
+        "mem_per_tracker_mib": max(0, rss1 - rss0) / 1024 / trackers,
     }
 
 
@@ -603,28 +632,33 @@ def bench_service_detection(quick: bool, out: Path) -> dict[str, Any]:
 
 
 def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
-    sizes = (10, 50) if quick else (25, 50, 100, 200, 400)
+    sizes = (4, 8) if quick else (5, 10, 20, 50, 100, 200)
     rows = []
     for n in sizes:
-        r = capacity(n, seconds=10.0 if quick else 20.0)
+        r = capacity(n, seconds=15.0 if quick else 30.0, warmup_s=8.0 if quick else 12.0)
         rows.append(
             {
                 "trackers": n,
                 "p50_ms": r["latency_ms"]["p50"],
                 "p99_ms": r["latency_ms"]["p99"],
                 "late_frames": r["frames_late_fraction"],
+                "core_per_tracker": r["core_fraction_per_tracker"],
                 "mib_per_tracker": r["mem_per_tracker_mib"],
                 "segments": r["segments"],
+                "loadavg": r["loadavg_1min"],
             }
         )
         if r["latency_ms"]["p99"] > 10.0:
             break
     ok = [row["trackers"] for row in rows if row["p99_ms"] <= 10.0]
+    per_core = 1.0 / statistics.median(row["core_per_tracker"] for row in rows)
     return {
         "summary": (
-            f"one process on one core sustains {max(ok) if ok else 0} concurrent 30 Hz "
-            "trackers with p99 latency <= 10 ms (largest size tried that passed)"
+            f"one process on one core: {max(ok) if ok else 0} concurrent 30 Hz trackers passed "
+            f"p99 <= 10 ms (largest size tried that passed); CPU per tracker says "
+            f"{per_core:.0f} trackers fill one core"
         ),
+        "trackers_per_core_from_cpu": per_core,
         "table": rows,
     }
 
