@@ -218,7 +218,7 @@ def test_corpus_angle_error_stays_small(subject: int, stimulus: int) -> None:
     """Regression bound on the online path (functional calibration, no ground truth used)
     against the corpus truth: noise, fastener vibration, shoulder drift, staggered
     stations. Measured medians over the whole corpus are in docs/kinematics.md; these
-    bounds are ~3x the measured values of these recordings."""
+    bounds are two to four times the measured values of these recordings."""
     item = generate_item(subject, stimulus, seed=0)
     t, angles = recording_angles(item.recording)
     assert np.array_equal(t, item.truth_t)
