@@ -351,3 +351,28 @@ def test_asyncio_transport_on_the_url_handler(rigs: list[Rig]) -> None:
     assert n == 30
     assert kinds == ["opened", "initialised", "closed"]
     assert not r.dev.continuous
+
+
+def test_close_from_another_thread_ends_records_cleanly(rigs: list[Rig]) -> None:
+    import threading
+
+    r = rig(rigs, 1, clock=SystemClock())
+    trk = Fastrak(r.config(settle_s=0.02))
+    trk.open()
+    got: list[Record] = []
+    done = threading.Event()
+
+    def reader() -> None:
+        for rec in trk.records():
+            got.append(rec)
+        done.set()
+
+    th = threading.Thread(target=reader)
+    th.start()
+    from conftest import wait_until
+
+    wait_until(lambda: len(got) >= 10, 10, "records")
+    trk.close()
+    assert done.wait(5)
+    th.join(5)
+    assert "port-lost" not in [e.kind for e in trk.events]

@@ -540,8 +540,10 @@ class Fastrak:
     def read(self, timeout: float | None = None) -> list[Record]:
         """Records that arrive within ``timeout`` (default ``read_timeout_s``); [] if none.
 
-        Handles the watchdog and reconnection; raises PortError only when ``give_up_s``
-        has passed without a working device, TrackerClosedError after ``close()``.
+        Handles the watchdog and reconnection (a re-initialisation runs inside the call,
+        so it can take longer than ``timeout``: up to ``reset_wait_s`` more when it has to
+        reset the device); raises PortError only when ``give_up_s`` has passed without a
+        working device, TrackerClosedError after ``close()``.
         """
         core = self._core
         clock = core.clock
@@ -557,6 +559,8 @@ class Fastrak:
                     port = self._port
                     data = port.read(max(1, port.in_waiting))
                 except errors as exc:
+                    if core.closed:  # close() from another thread, not a lost port
+                        raise TrackerClosedError("the tracker connection is closed") from exc
                     self._drop_port()
                     core.lost(exc)
                     continue
