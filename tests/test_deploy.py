@@ -502,3 +502,17 @@ def test_health_with_the_config_file_needs_every_tracker_online(
         assert out.startswith("arm1: online")
     finally:
         daemon.stop()
+
+
+def test_the_wheel_lists_every_package_directory() -> None:
+    """The image (and any non-editable install) gets only the packages pyproject lists."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    listed = set(project["tool"]["setuptools"]["packages"])
+    dirs = project["tool"]["setuptools"]["package-dir"]
+    for name, top in (("streamprim", ROOT / "streamprim"), ("fastrak", ROOT / dirs["fastrak"])):
+        for init in top.rglob("__init__.py"):
+            rel = init.parent.relative_to(top)
+            if "__pycache__" in rel.parts:
+                continue
+            pkg = ".".join((name, *rel.parts))
+            assert pkg in listed, f"package {pkg} ({init.parent}) is not in pyproject's packages"
