@@ -79,9 +79,9 @@ def _rss_kib() -> int:
 
 
 def _corpus(n_subjects: int, n_stimuli: int, seed: int = 11) -> list[Any]:
-    from streamprim.corpus import generate
+    from benchmarks._data import corpus_items
 
-    return generate(None, subjects=n_subjects, stimuli=n_stimuli, seed=seed)
+    return corpus_items(n_subjects, n_stimuli, seed)
 
 
 def _model(items: list[Any] | None = None) -> Any:
@@ -121,11 +121,11 @@ def _long_recording(seconds: float, items: list[Any]) -> Any:
         total += dur
         i += 1
     meta = dict(items[0].recording.metadata)
+    t = np.concatenate(parts_t)
+    # exactly `seconds` of stream, in whole frames
+    n = int(np.searchsorted(t, t[0] + seconds)) // 4 * 4
     return Recording(
-        t=np.concatenate(parts_t),
-        station=np.concatenate(parts_s),
-        xyz=np.concatenate(parts_x),
-        metadata=meta,
+        t=t[:n], station=np.concatenate(parts_s)[:n], xyz=np.concatenate(parts_x)[:n], metadata=meta
     )
 
 
@@ -590,7 +590,10 @@ def capacity(
 
 
 def bench_service_replay(quick: bool, out: Path) -> dict[str, Any]:
-    r = replay_throughput(seconds=120.0 if quick else 600.0, repeat=1 if quick else 3)
+    from benchmarks._data import begin, pick
+
+    begin(quick)
+    r = replay_throughput(seconds=pick(30.0, 120.0, 600.0), repeat=pick(1, 1, 3))
     st = r["csv_stage_s"]
     r["summary"] = (
         f"replay of a {r['stream_s']:.0f} s 30 Hz 4-station stream: "
@@ -608,18 +611,26 @@ def bench_service_replay(quick: bool, out: Path) -> dict[str, Any]:
 
 
 def bench_service_latency(quick: bool, out: Path) -> dict[str, Any]:
-    r = end_to_end_latency(seconds=40.0 if quick else 150.0)
+    from benchmarks._data import begin, pick
+
+    begin(quick)
+    r = end_to_end_latency(seconds=pick(20.0, 60.0, 200.0), speed=pick(8.0, 4.0, 2.0))
     lat = r["latency_ms"]
     r["summary"] = (
         f"closing record -> subscriber on loopback Mosquitto: p50 {lat['p50']:.2f} "
-        f"ms, p99 {lat['p99']:.2f} ms over {lat['n']} segments"
+        f"ms, p99 {lat['p99']:.2f} ms over {lat['n']} segments (pipeline p50 "
+        f"{r['pipeline_ms']['p50']:.2f} ms, delivery p50 "
+        f"{r['delivery_ms']['p50']:.2f} ms)"
     )
     r["table"] = [{"p50_ms": lat["p50"], "p90_ms": lat["p90"], "p99_ms": lat["p99"], "n": lat["n"]}]
     return r
 
 
 def bench_service_detection(quick: bool, out: Path) -> dict[str, Any]:
-    r = detection_delay(subjects=1 if quick else 3, stimuli=6 if quick else 20)
+    from benchmarks._data import begin, pick
+
+    begin(quick)
+    r = detection_delay(subjects=pick(1, 2, 3), stimuli=pick(3, 10, 20))
     r["summary"] = (
         f"true movement end -> segment closed: median {r['total_ms']['median']:.0f} ms "
         f"(filter {r['filter_ms']['median']:.0f} ms + detector {r['detector_ms']['median']:.0f}"
@@ -632,10 +643,13 @@ def bench_service_detection(quick: bool, out: Path) -> dict[str, Any]:
 
 
 def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
-    sizes = (4, 8) if quick else (5, 10, 20, 50, 100, 200)
+    from benchmarks._data import begin, pick
+
+    begin(quick)
+    sizes = pick((2,), (4, 8), (5, 10, 20, 50, 100, 200))
     rows = []
     for n in sizes:
-        r = capacity(n, seconds=15.0 if quick else 30.0, warmup_s=8.0 if quick else 12.0)
+        r = capacity(n, seconds=pick(12.0, 15.0, 30.0), warmup_s=pick(6.0, 8.0, 12.0))
         rows.append(
             {
                 "trackers": n,
