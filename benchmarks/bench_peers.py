@@ -42,10 +42,12 @@ F = 30  # the paper's and the default model's number of eigenmovements
 _DONE: dict[str, dict[str, Any]] = {}  # results of this run, for the verdict
 
 
-def _clusters(n_train: int) -> int:
+def _clusters(n_train: int, stimuli: int) -> int:
     """k: the default model's 100 on the full corpus (~4 training segments per cluster),
-    scaled down with the training set on the smaller corpora."""
-    return int(min(100, max(2, n_train // 4)))
+    scaled down with the training set on smaller ones, but never below the number of
+    stimuli (a cluster labelled by its majority stimulus cannot name more stimuli than
+    there are clusters) nor above the number of training segments."""
+    return int(min(n_train, max(stimuli, min(100, n_train // 4))))
 
 
 def _tslearn() -> Any:
@@ -110,13 +112,63 @@ def _scores(y: np.ndarray, pred: np.ndarray) -> dict[str, float]:
 # -------------------------------------------------------------------- classification
 
 
+SP_CLUSTERS = "streamprim: nearest primitive (cluster -> majority stimulus)"
+SP_CENTROIDS = "streamprim: nearest stimulus centroid (projection)"
+SK_PER_CALL = "scikit-learn PCA + KMeans, per call"
+SK_BATCH = "scikit-learn PCA + KMeans, whole test set in one call"
+DTW_1NN = "tslearn DTW 1-NN, per call"
+
+
+class _Fitted:
+    """The four classifiers fitted on one training set, with batch predictors."""
+
+    def __init__(self, train: CorpusSegments, k: int) -> None:
+        from streamprim.primitives.classify import Classifier
+
+        self.k = k
+        self.model = _fit_streamprim(train, k)
+        self.clf = Classifier(self.model)
+        self.lab = _majority(self.model.labels_, train.stimulus, self.model.n_clusters_)
+        p_train = self.model.project(train.vectors)
+        self.stims = np.unique(train.stimulus)
+        self.cent = np.stack([p_train[train.stimulus == s].mean(axis=0) for s in self.stims])
+        self.cent_sq = np.einsum("ij,ij->i", self.cent, self.cent)
+        self.pca, self.km = _fit_sklearn(train, k)
+        self.sk_lab = _majority(self.km.labels_, train.stimulus, k)
+        self.dtw = _tslearn()(n_neighbors=1, metric="dtw").fit(train.series(), train.stimulus)
+
+    # one segment at a time, as the live path classifies
+    def sp_one(self, v: np.ndarray) -> Any:
+        return self.lab[self.clf.project_nearest(v)[1]]
+
+    def sp_cent_one(self, v: np.ndarray) -> Any:
+        p = self.clf.project_nearest(v)[0]
+        return self.stims[np.argmin(self.cent_sq - 2.0 * (self.cent @ p))]
+
+    def sk_one(self, row: np.ndarray) -> Any:
+        return self.sk_lab[self.km.predict(self.pca.transform(row))[0]]
+
+    def predict_all(self, test: CorpusSegments) -> dict[str, np.ndarray]:
+        vecs = [np.ascontiguousarray(v) for v in test.vectors]
+        return {
+            SP_CLUSTERS: np.array([self.sp_one(v) for v in vecs]),
+            SP_CENTROIDS: np.array([self.sp_cent_one(v) for v in vecs]),
+            SK_PER_CALL: self.sk_lab[self.km.predict(self.pca.transform(test.vectors))],
+            DTW_1NN: np.asarray(self.dtw.predict(test.series())),
+        }
+
+
 def bench_peers_classification(quick: bool, out: Path) -> dict[str, Any]:
     begin(quick)
-    from streamprim.primitives.classify import Classifier
+    from threadpoolctl import threadpool_limits
 
+    with threadpool_limits(limits=1):
+        return _classification(out)
+
+
+def _classification(out: Path) -> dict[str, Any]:
     segs, train, test = _data(out)
-    k = _clusters(len(train))
-    y = test.stimulus
+    k = _clusters(len(train), segs.stimuli)
     repeat = pick(2, 3, 5)
     res: dict[str, Any] = {
         "corpus": f"{segs.subjects} subjects x {segs.stimuli} stimuli, {segs.recordings} "
@@ -125,107 +177,94 @@ def bench_peers_classification(quick: bool, out: Path) -> dict[str, Any]:
         "f": min(F, len(train) - 1),
         "k": k,
     }
-    methods: dict[str, dict[str, Any]] = {}
+    fitted = _Fitted(train, k)
+    jit_s, _ = once(lambda: fitted.dtw.predict(test.series()[:1]))  # numba compiles here
+    preds = fitted.predict_all(test)
+    methods: dict[str, dict[str, Any]] = {n: _scores(test.stimulus, p) for n, p in preds.items()}
+    methods[SK_BATCH] = dict(methods[SK_PER_CALL])
 
-    # -- streamprim: clusters labelled by majority stimulus; nearest labelled centroid
-    model = _fit_streamprim(train, k)
-    clf = Classifier(model)
-    lab = _majority(model.labels_, train.stimulus, model.n_clusters_)
+    # -- time per classification, one segment per call
     vecs = [np.ascontiguousarray(v) for v in test.vectors]
-
-    def sp_one() -> list[Any]:
-        return [lab[clf.project_nearest(v)[1]] for v in vecs]
-
-    pred = np.array(sp_one())
-    tm = measure(sp_one, repeat=repeat, number=pick(1, 5, 10))
-    methods["streamprim: nearest primitive (cluster -> majority stimulus)"] = {
-        **_scores(y, pred),
-        "us_per_call": tm["median_s"] / len(vecs) * 1e6,
-        "timing": tm,
-    }
-    p_train = model.project(train.vectors)
-    stims = np.unique(train.stimulus)
-    cent = np.stack([p_train[train.stimulus == s].mean(axis=0) for s in stims])
-    cent_sq = np.einsum("ij,ij->i", cent, cent)
-
-    def sp_cent() -> list[Any]:
-        return [stims[np.argmin(cent_sq - 2.0 * (cent @ clf.project_nearest(v)[0]))] for v in vecs]
-
-    pred = np.array(sp_cent())
-    tm = measure(sp_cent, repeat=repeat, number=pick(1, 5, 10))
-    methods["streamprim: nearest stimulus centroid (projection)"] = {
-        **_scores(y, pred),
-        "us_per_call": tm["median_s"] / len(vecs) * 1e6,
-        "timing": tm,
-    }
-
-    # -- scikit-learn PCA + KMeans, naively per call
-    pca, km = _fit_sklearn(train, k)
-    sk_lab = _majority(km.labels_, train.stimulus, k)
     rows2d = [v[None, :] for v in test.vectors]
-
-    def sk_one() -> list[Any]:
-        return [sk_lab[km.predict(pca.transform(r))[0]] for r in rows2d]
-
-    pred = np.array(sk_one())
-    tm = measure(sk_one, repeat=repeat)
-    methods["scikit-learn PCA + KMeans, per call"] = {
-        **_scores(y, pred),
-        "us_per_call": tm["median_s"] / len(vecs) * 1e6,
-        "timing": tm,
+    series = test.series()[: pick(2, 5, 20)]
+    number = pick(1, 5, 10)
+    timings = {
+        SP_CLUSTERS: (
+            measure(lambda: [fitted.sp_one(v) for v in vecs], repeat=repeat, number=number),
+            len(vecs),
+        ),
+        SP_CENTROIDS: (
+            measure(lambda: [fitted.sp_cent_one(v) for v in vecs], repeat=repeat, number=number),
+            len(vecs),
+        ),
+        SK_PER_CALL: (
+            measure(lambda: [fitted.sk_one(r) for r in rows2d], repeat=repeat),
+            len(vecs),
+        ),
+        SK_BATCH: (
+            measure(lambda: fitted.km.predict(fitted.pca.transform(test.vectors)), repeat=repeat),
+            len(vecs),
+        ),
+        DTW_1NN: (
+            measure(
+                lambda: [fitted.dtw.predict(x[None]) for x in series],
+                repeat=pick(1, 2, 3),
+                warmup=0,
+            ),
+            len(series),
+        ),
     }
-    tm_b = measure(lambda: km.predict(pca.transform(test.vectors)), repeat=repeat)
-    methods["scikit-learn PCA + KMeans, whole test set in one call"] = {
-        **methods["scikit-learn PCA + KMeans, per call"],
-        "us_per_call": tm_b["median_s"] / len(vecs) * 1e6,
-        "timing": tm_b,
-    }
+    for name, (tm, n) in timings.items():
+        methods[name]["us_per_call"] = tm["median_s"] / n * 1e6
+        methods[name]["timing"] = tm
+    methods[DTW_1NN]["first_call_s"] = jit_s
 
-    # -- tslearn DTW 1-NN
-    KNN = _tslearn()
-    xs_train, xs_test = train.series(), test.series()
-    dtw = KNN(n_neighbors=1, metric="dtw").fit(xs_train, train.stimulus)
-    jit_s, _ = once(lambda: dtw.predict(xs_test[:1]))  # numba compiles on the first call
-    all_s, pred = once(lambda: dtw.predict(xs_test))
-    sub = xs_test[: pick(2, 5, 20)]
-    tm = measure(lambda: [dtw.predict(x[None]) for x in sub], repeat=pick(1, 2, 3), warmup=0)
-    methods["tslearn DTW 1-NN, per call"] = {
-        **_scores(y, np.asarray(pred)),
-        "us_per_call": tm["median_s"] / len(sub) * 1e6,
-        "timing": tm,
-        "first_call_s": jit_s,
-        "whole_test_set_us_per_segment": all_s / len(xs_test) * 1e6,
+    # -- a harder, data-poor case: one subject's segments train, every other subject's test
+    one = segs.subset(segs.subject == segs.subject.min())
+    rest = segs.subset(segs.subject != segs.subject.min())
+    k1 = _clusters(len(one), segs.stimuli)
+    preds1 = _Fitted(one, k1).predict_all(rest)
+    scen = {n: _scores(rest.stimulus, p) for n, p in preds1.items()}
+    res["one_subject_trains"] = {
+        "train_segments": len(one),
+        "test_segments": len(rest),
+        "k": k1,
+        "methods": scen,
     }
-    ref = methods["streamprim: nearest primitive (cluster -> majority stimulus)"]["us_per_call"]
+    ref = methods[SP_CLUSTERS]["us_per_call"]
     rows = []
-    for name, m in methods.items():
-        rows.append(
-            {
-                "method": name,
-                "accuracy": m["accuracy"],
-                "ARI": m["ari"],
-                "us_per_classification": m["us_per_call"],
-                "x_streamprim_time": m["us_per_call"] / ref,
-            }
-        )
+    for name in (SP_CLUSTERS, SP_CENTROIDS, SK_PER_CALL, SK_BATCH, DTW_1NN):
+        m = methods[name]
+        row = {
+            "method": name,
+            "accuracy": m["accuracy"],
+            "ARI": m["ari"],
+            "us_per_classification": m["us_per_call"],
+            "x_streamprim_time": m["us_per_call"] / ref,
+        }
+        sc = scen.get(name)
+        row["accuracy_one_subject_trains"] = sc["accuracy"] if sc else None
+        rows.append(row)
     res["methods"] = methods
     res["table"] = rows
     res["figures"] = _plot_classification(out, rows)
-    sp = methods["streamprim: nearest primitive (cluster -> majority stimulus)"]
-    dt_ = methods["tslearn DTW 1-NN, per call"]
-    sk = methods["scikit-learn PCA + KMeans, per call"]
+    sp, dt_, sk = methods[SP_CLUSTERS], methods[DTW_1NN], methods[SK_PER_CALL]
     res["summary"] = (
-        f"{len(test)} held-out segments ({res['corpus']}; train {len(train)}), "
-        f"{segs.stimuli}-way "
-        f"stimulus classification; f = {res['f']}, k = {k}. streamprim: accuracy "
-        f"{sp['accuracy']:.3f}, {sp['us_per_call']:.1f} us per segment; DTW 1-NN: "
-        f"{dt_['accuracy']:.3f}, {dt_['us_per_call'] / 1e3:.1f} ms per segment "
-        f"(**{dt_['us_per_call'] / sp['us_per_call']:,.0f}x slower**, and its first call "
-        f"spends {dt_['first_call_s']:.1f} s compiling); scikit-learn per call: "
-        f"{sk['accuracy']:.3f}, {sk['us_per_call']:.0f} us "
-        f"(**{sk['us_per_call'] / sp['us_per_call']:.0f}x slower**). Times: median of "
-        f"{repeat} passes over the test set after a warm-up (DTW: over "
-        f"{len(sub)} segments), one process, default threading."
+        f"{len(test)} held-out segments ({res['corpus']}; 75/25 by recording, train "
+        f"{len(train)}), {segs.stimuli}-way stimulus classification; f = {res['f']}, "
+        f"k = {k}. Accuracy: streamprim {sp['accuracy']:.3f} (clusters) / "
+        f"{methods[SP_CENTROIDS]['accuracy']:.3f} (stimulus centroids), DTW 1-NN "
+        f"{dt_['accuracy']:.3f}, scikit-learn {sk['accuracy']:.3f}. Time per segment: "
+        f"streamprim {sp['us_per_call']:.1f} us; DTW 1-NN {dt_['us_per_call'] / 1e3:.1f} ms "
+        f"(**{dt_['us_per_call'] / sp['us_per_call']:,.0f}x**; its first call also spends "
+        f"{jit_s:.1f} s compiling); scikit-learn per call {sk['us_per_call']:.0f} us "
+        f"(**{sk['us_per_call'] / sp['us_per_call']:.0f}x**). Harder case, one subject's "
+        f"{len(one)} segments train (k = {k1}) and the other {len(rest)} test: "
+        + ", ".join(
+            f"{n.split(' (')[0].split(',')[0]} {m['accuracy']:.3f}" for n, m in scen.items()
+        )
+        + f". Times: median of {repeat} passes over the test set after a warm-up (DTW: "
+        f"{len(series)} segments), one process, one thread (BLAS/OpenMP limited to 1)."
     )
     _DONE["classification"] = res
     return res
@@ -277,6 +316,13 @@ def _timed(fn: Any) -> tuple[float, Any]:
 
 def bench_peers_representation(quick: bool, out: Path) -> dict[str, Any]:
     begin(quick)
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        return _representation(out)
+
+
+def _representation(out: Path) -> dict[str, Any]:
     from scipy.fft import dct, idct
 
     from streamprim.primitives.pca import fit_pca
@@ -430,6 +476,13 @@ def _plot_representation(out: Path, rows: list[dict[str, Any]]) -> list[str]:
 
 def bench_peers_rejection(quick: bool, out: Path) -> dict[str, Any]:
     begin(quick)
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        return _rejection(out)
+
+
+def _rejection(out: Path) -> dict[str, Any]:
     from sklearn.metrics import roc_auc_score, roc_curve
 
     segs, train, test = _data(out)
@@ -442,37 +495,64 @@ def bench_peers_rejection(quick: bool, out: Path) -> dict[str, Any]:
     tr_known = train.subset(~np.isin(train.stimulus, unknown))
     te_known = test.subset(~np.isin(test.stimulus, unknown))
     unk = segs.subset(np.isin(segs.stimulus, unknown))
-    k = int(max(1, min(len(tr_known), round(_clusters(len(train)) * len(tr_known) / len(train)))))
+    k_full = _clusters(len(train), segs.stimuli)
+    k = int(max(1, min(len(tr_known), round(k_full * len(tr_known) / len(train)))))
     probe = np.concatenate([te_known.vectors, unk.vectors])
     truth = np.r_[np.zeros(len(te_known)), np.ones(len(unk))]  # 1 = unknown, to reject
     scores: dict[str, np.ndarray] = {}
     cost: dict[str, float] = {}
 
+    from streamprim.primitives.classify import Classifier
+
+    # scores of every probe segment (batch), then the time of one score per call, as
+    # the live path asks for it (DTW: on a few segments)
+    SP, SUB = (
+        "streamprim: distance to nearest centroid",
+        "(streamprim arrays) distance from the PCA subspace",
+    )
+    SK, DT = (
+        "scikit-learn PCA + KMeans: distance to nearest centroid",
+        "tslearn DTW 1-NN: distance to nearest training segment",
+    )
     model = _fit_streamprim(tr_known, k)
-    dt, d = once(lambda: np.asarray(model.nearest(model.project(probe))[1]))
-    scores["streamprim: distance to nearest centroid"] = d
-    cost["streamprim: distance to nearest centroid"] = dt / probe.shape[0]
-
-    def subspace() -> np.ndarray:
-        resid = probe - model.reconstruct(model.project(probe))
-        return np.sqrt(np.mean(resid * resid, axis=1))
-
-    name = "(streamprim arrays) distance from the PCA subspace"
-    dt, scores[name] = once(subspace)
-    cost[name] = dt / probe.shape[0]
+    clf = Classifier(model)
+    scores[SP] = np.asarray(model.nearest(model.project(probe))[1])
+    resid = probe - model.reconstruct(model.project(probe))
+    scores[SUB] = np.sqrt(np.mean(resid * resid, axis=1))
     threshold = float(model.known_threshold)
-
     pca, km = _fit_sklearn(tr_known, k)
-    dt, d = once(lambda: km.transform(pca.transform(probe)).min(axis=1))
-    scores["scikit-learn PCA + KMeans: distance to nearest centroid"] = d
-    cost["scikit-learn PCA + KMeans: distance to nearest centroid"] = dt / probe.shape[0]
-
-    KNN = _tslearn()
-    dtw = KNN(n_neighbors=1, metric="dtw").fit(tr_known.series(), tr_known.stimulus)
+    scores[SK] = km.transform(pca.transform(probe)).min(axis=1)
+    dtw = _tslearn()(n_neighbors=1, metric="dtw").fit(tr_known.series(), tr_known.stimulus)
     pr_series = np.ascontiguousarray(probe.reshape(probe.shape[0], 4, -1).transpose(0, 2, 1))
-    dt, (dist, _) = once(lambda: dtw.kneighbors(pr_series, n_neighbors=1))
-    scores["tslearn DTW 1-NN: distance to nearest training segment"] = dist[:, 0]
-    cost["tslearn DTW 1-NN: distance to nearest training segment"] = dt / probe.shape[0]
+    scores[DT] = dtw.kneighbors(pr_series, n_neighbors=1)[0][:, 0]
+
+    vecs = [np.ascontiguousarray(v) for v in probe]
+    rows2d = [v[None, :] for v in probe]
+    few = pr_series[: pick(2, 5, 20)]
+
+    def sub_one(v: np.ndarray) -> float:
+        p = clf.project_nearest(v)[0]
+        r = v - (p @ model.components_ + model.mean_)
+        return float(np.sqrt(r @ r / r.size))
+
+    repeat = pick(1, 3, 5)
+    per_call = {
+        SP: (measure(lambda: [clf.project_nearest(v)[2] for v in vecs], repeat=repeat), len(vecs)),
+        SUB: (measure(lambda: [sub_one(v) for v in vecs], repeat=repeat), len(vecs)),
+        SK: (
+            measure(lambda: [km.transform(pca.transform(r)).min() for r in rows2d], repeat=repeat),
+            len(vecs),
+        ),
+        DT: (
+            measure(
+                lambda: [dtw.kneighbors(x[None], n_neighbors=1) for x in few],
+                repeat=pick(1, 2, 3),
+                warmup=0,
+            ),
+            len(few),
+        ),
+    }
+    cost = {n: tm["median_s"] / c for n, (tm, c) in per_call.items()}
 
     rows, curves = [], {}
     for name, s in scores.items():
@@ -483,7 +563,7 @@ def bench_peers_rejection(quick: bool, out: Path) -> dict[str, Any]:
             {
                 "score": name,
                 "roc_auc": auc,
-                "us_per_segment": cost.get(name, float("nan")) * 1e6,
+                "us_per_segment_per_call": cost[name] * 1e6,
             }
         )
     sp_d = scores["streamprim: distance to nearest centroid"]
@@ -494,6 +574,7 @@ def bench_peers_rejection(quick: bool, out: Path) -> dict[str, Any]:
         "known_rejected": float(np.mean(sp_d[truth == 0] > threshold)),
     }
     res: dict[str, Any] = {
+        "stimuli": int(stimuli.size),
         "unknown_stimuli": [int(u) for u in unknown],
         "known_test_segments": len(te_known),
         "unknown_segments": len(unk),
@@ -544,39 +625,53 @@ def _plot_rejection(out: Path, curves: dict[str, Any]) -> list[str]:
 # --------------------------------------------------------------------------- verdict
 
 
-def verdict(cls: dict[str, Any], rep: dict[str, Any], rej: dict[str, Any]) -> dict[str, Any]:
-    """Where streamprim is ahead and where it is not, from the three comparisons."""
-    m = cls["methods"]
-    sp = m["streamprim: nearest primitive (cluster -> majority stimulus)"]
-    spc = m["streamprim: nearest stimulus centroid (projection)"]
-    dtw = m["tslearn DTW 1-NN, per call"]
-    sk = m["scikit-learn PCA + KMeans, per call"]
-    ahead: list[str] = []
-    behind: list[str] = []
-    mixed: list[str] = []
+LEVEL = 0.005
+"""Accuracies, ARIs and AUCs closer than this count as level (a fraction, 0.5 points)."""
 
-    def put(cond: bool, text: str) -> None:
-        (ahead if cond else behind).append(text)
+
+def verdict(cls: dict[str, Any], rep: dict[str, Any], rej: dict[str, Any]) -> dict[str, Any]:
+    """Where streamprim is ahead, level, behind, or mixed, from the three comparisons."""
+    m = cls["methods"]
+    sp, spc, dtw, sk = m[SP_CLUSTERS], m[SP_CENTROIDS], m[DTW_1NN], m[SK_PER_CALL]
+    out: dict[str, list[str]] = {"ahead": [], "level": [], "not_ahead": [], "mixed": []}
+
+    def put(ours: float, theirs: float, text: str, *, higher_is_better: bool = True) -> None:
+        diff = (ours - theirs) if higher_is_better else (theirs - ours)
+        if abs(ours - theirs) < LEVEL:
+            out["level"].append(text)
+        else:
+            out["ahead" if diff > 0 else "not_ahead"].append(text)
 
     put(
-        sp["us_per_call"] < dtw["us_per_call"],
+        dtw["us_per_call"],
+        sp["us_per_call"],
         f"classification time: {sp['us_per_call']:.1f} us per segment against DTW 1-NN's "
         f"{dtw['us_per_call'] / 1e3:.1f} ms ({dtw['us_per_call'] / sp['us_per_call']:,.0f}x) "
-        f"and scikit-learn's per-call {sk['us_per_call']:.0f} us "
-        f"({sk['us_per_call'] / sp['us_per_call']:.0f}x)",
+        f"and the naive scikit-learn pipeline's {sk['us_per_call']:.0f} us "
+        f"({sk['us_per_call'] / sp['us_per_call']:.0f}x); DTW's first call also compiles for "
+        f"{dtw['first_call_s']:.1f} s",
     )
-    best_sp = max(sp["accuracy"], spc["accuracy"])
+    best = max(sp["accuracy"], spc["accuracy"])
     put(
-        best_sp >= dtw["accuracy"],
-        f"accuracy: streamprim {sp['accuracy']:.3f} (clusters) / {spc['accuracy']:.3f} "
-        f"(stimulus centroids) against DTW 1-NN {dtw['accuracy']:.3f} "
-        f"(ARI {sp['ari']:.3f} / {spc['ari']:.3f} against {dtw['ari']:.3f})",
+        best,
+        dtw["accuracy"],
+        f"accuracy, 75/25 by recording: streamprim {sp['accuracy']:.3f} (clusters) / "
+        f"{spc['accuracy']:.3f} (stimulus centroids) against DTW 1-NN {dtw['accuracy']:.3f} "
+        f"and scikit-learn {sk['accuracy']:.3f} (ARI {sp['ari']:.3f} / {spc['ari']:.3f}, "
+        f"{dtw['ari']:.3f}, {sk['ari']:.3f})",
     )
-    put(
-        sp["accuracy"] >= sk["accuracy"] - 0.02,
-        f"accuracy against the naive scikit-learn pipeline (the same method): "
-        f"{sp['accuracy']:.3f} against {sk['accuracy']:.3f}",
-    )
+    one = cls.get("one_subject_trains")
+    if one:
+        o = one["methods"]
+        put(
+            max(o[SP_CLUSTERS]["accuracy"], o[SP_CENTROIDS]["accuracy"]),
+            o[DTW_1NN]["accuracy"],
+            f"accuracy when one subject's {one['train_segments']} segments train and the "
+            f"others' {one['test_segments']} test: streamprim {o[SP_CLUSTERS]['accuracy']:.3f}"
+            f" (clusters, k = {one['k']}) / {o[SP_CENTROIDS]['accuracy']:.3f} (stimulus "
+            f"centroids) against DTW 1-NN {o[DTW_1NN]['accuracy']:.3f} and scikit-learn "
+            f"{o[SK_PER_CALL]['accuracy']:.3f}",
+        )
     rows = rep["table"]
     med = {(r["representation"], r["params_per_segment"]): r["median_rms_deg"] for r in rows}
     avg = {(r["representation"], r["params_per_segment"]): r["mean_rms_deg"] for r in rows}
@@ -587,31 +682,35 @@ def verdict(cls: dict[str, Any], rep: dict[str, Any], rej: dict[str, Any]) -> di
         others = {a: v for (a, q), v in med.items() if q == p and a != pca_name}
         if not others:
             continue
-        best = min(others, key=lambda a: others[a])
+        b = min(others, key=lambda a: others[a])
         text = (
-            f"reconstruction at {p} parameters per segment: PCA median {med[(pca_name, p)]:.2f} "
-            f"deg (mean {avg[(pca_name, p)]:.2f}) against the best generic basis, "
-            f"{best.split(' (')[0]}, {others[best]:.2f} deg (mean {avg[(best, p)]:.2f})"
+            f"reconstruction with {p} parameters per segment: PCA median "
+            f"{med[(pca_name, p)]:.2f} deg (mean {avg[(pca_name, p)]:.2f}) against the best "
+            f"generic basis, {b.split(' (')[0]}, {others[b]:.2f} deg (mean {avg[(b, p)]:.2f})"
         )
-        better_med = med[(pca_name, p)] <= others[best]
-        better_avg = avg[(pca_name, p)] <= avg[(best, p)]
+        better_med = med[(pca_name, p)] < others[b]
+        better_avg = avg[(pca_name, p)] < avg[(b, p)]
         if better_med == better_avg:
-            put(better_med, text)
+            out["ahead" if better_med else "not_ahead"].append(text)
         else:
-            mixed.append(text)
+            out["mixed"].append(text)
     auc = rej["auc"]
     a_sp = auc["streamprim: distance to nearest centroid"]
     a_dtw = auc["tslearn DTW 1-NN: distance to nearest training segment"]
     a_sk = auc["scikit-learn PCA + KMeans: distance to nearest centroid"]
     put(
-        a_sp >= a_dtw,
-        f"rejection of unknown movements: ROC AUC {a_sp:.3f} against DTW 1-NN's {a_dtw:.3f}",
+        a_sp,
+        a_dtw,
+        f"rejection of unknown movements (3 of {rej.get('stimuli', 20)} stimuli left out): "
+        f"ROC AUC {a_sp:.3f} against DTW 1-NN's {a_dtw:.3f}",
     )
     put(
-        a_sp >= a_sk - 0.02,
-        f"rejection against the naive scikit-learn pipeline: {a_sp:.3f} against {a_sk:.3f}",
+        a_sp,
+        a_sk,
+        f"rejection against the naive scikit-learn pipeline (the same score): ROC AUC "
+        f"{a_sp:.3f} against {a_sk:.3f}",
     )
-    return {"ahead": ahead, "not_ahead": behind, "mixed": mixed}
+    return out
 
 
 def bench_peers_verdict(quick: bool, out: Path) -> dict[str, Any]:
@@ -620,14 +719,19 @@ def bench_peers_verdict(quick: bool, out: Path) -> dict[str, Any]:
     rep = _DONE.get("representation") or bench_peers_representation(quick, out)
     rej = _DONE.get("rejection") or bench_peers_rejection(quick, out)
     v = verdict(cls, rep, rej)
-    lines = ["**Where streamprim is ahead**", ""]
-    lines += [f"- {s}" for s in v["ahead"]] or ["- nowhere in this run"]
-    lines += ["", "**Where it is not**", ""]
-    lines += [f"- {s}" for s in v["not_ahead"]] or ["- nowhere in this run"]
-    if v["mixed"]:
-        lines += ["", "**Mixed** (better by one statistic, worse by the other)", ""]
-        lines += [f"- {s}" for s in v["mixed"]]
-    return {**v, "summary": "\n".join(lines)}
+    titles = {
+        "ahead": "Where streamprim is ahead",
+        "level": "Where it is level (within 0.5 points)",
+        "not_ahead": "Where it is not ahead",
+        "mixed": "Mixed (better by the median, worse by the mean, or the reverse)",
+    }
+    lines: list[str] = []
+    for key, title in titles.items():
+        if v[key] or key in ("ahead", "not_ahead"):
+            lines += [f"**{title}**", ""]
+            lines += [f"- {s}" for s in v[key]] or ["- nowhere in this run"]
+            lines.append("")
+    return {**v, "summary": "\n".join(lines).rstrip()}
 
 
 BENCHMARKS = {
