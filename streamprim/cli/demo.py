@@ -620,6 +620,9 @@ class DemoMirror:
     def _command(self, video: Path | None) -> list[str]:
         cmd = [
             sys.executable,
+            # -P: not the current directory first on sys.path, which in a clone of the
+            # repository would shadow the installed package with the source tree
+            "-P",
             "-m",
             "streamprim",
             "-q",
