@@ -304,8 +304,9 @@ def bench_pipeline_training(quick: bool, out: Path) -> dict[str, Any]:
             coeffs = (x - pca.mean) @ pca.eigenvectors[:, :f]
             for name, (kind, fn) in variants.items():
                 data = x if kind == "pca" else coeffs
-                small = n <= 2_500
-                rep = pick(1, 1, 3) if small else 0
+                # full mode repeats the small sizes; quick and smoke time the traced run
+                small = n <= 2_500 and pick(False, False, True)
+                rep = 3 if small else 0
                 times, qual = [], None
                 for _ in range(rep):
                     dt, qual = once(lambda fn=fn, data=data: fn(data))
@@ -377,20 +378,31 @@ def bench_pipeline_training(quick: bool, out: Path) -> dict[str, Any]:
     summary = (
         f"Segment vectors synthesised from the {len(segs)} corpus segments "
         "(`synthesise`: resampled, rescaled, shifted and smoothly perturbed); f = 30, "
-        f"k = 100, single-threaded; median of {pick(1, 1, 3)} run(s) up to 2,500 segments; "
-        "peak memory (what the fit allocates beyond its input) from one run under "
-        "tracemalloc, which above 2,500 segments is also the timed run"
+        "k = 100, single-threaded; "
+        + pick(
+            "one run per size, under tracemalloc (peak memory: what the fit allocates "
+            "beyond its input)",
+            "one run per size, under tracemalloc (peak memory: what the fit allocates "
+            "beyond its input)",
+            "median of 3 runs up to 2,500 segments; peak memory (what the fit allocates "
+            "beyond its input) from one run under tracemalloc, which above 2,500 segments "
+            "is also the timed run",
+        )
         + (
             f" (tracing costs x{np.median(overhead):.2f} in time where both were measured)"
             if overhead
             else ""
         )
-        + ". Log-log slopes over sizes >= 2,500 (1 = linear): "
-        + ", ".join(f"{n} {s:.2f}" for n, s in slopes.items())
-        + f". Fastest at {max(sizes):,} segments: {best_pca} and {best_km}. "
+        + (
+            ". Log-log slopes over sizes >= 2,500 (1 = linear): "
+            + ", ".join(f"{n} {s:.2f}" for n, s in slopes.items())
+            if len(sizes) > 1
+            else ". (One size: no slopes.)"
+        )
+        + f" Fastest at {max(sizes):,} segments: {best_pca} and {best_km}. "
         f"End to end, `streamprim train` also runs the IK: {prep['ik_filter_s']:.1f} s for "
         f"the {segs.recordings} recordings of this corpus "
-        f"({prep['ik_filter_jobs']:.0f} processes"
+        f"({prep['ik_filter_jobs']:.0f} process(es)"
         + (", timed when the segment cache was built" if segs.cached else "")
         + "), which grows with the recordings, not the segments."
     )
