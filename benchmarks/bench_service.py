@@ -503,6 +503,8 @@ def capacity(
         lateness: list[tuple[float, float]] = []
         starts: list[float] = []
         peak_rss = [0]
+        calibrated: dict[str, float] = {}
+        steady: list[float] = []  # [wall time the steady state starts, CPU time then]
 
         class Paced(RecordingSource):
             def __init__(self, r: Any, phase: float) -> None:
@@ -534,9 +536,20 @@ def capacity(
             cur = [0.0]
             orig = pipe.push
 
-            def push(chunk: StationChunk, orig: Any = orig, cur: list[float] = cur) -> Any:
+            def push(
+                chunk: StationChunk,
+                orig: Any = orig,
+                cur: list[float] = cur,
+                tid: str = tid,
+                pipe: Any = pipe,
+            ) -> Any:
                 cur[0] = chunk.arrived
-                return orig(chunk)
+                out = orig(chunk)
+                if tid not in calibrated and pipe.ik.calibrated:
+                    calibrated[tid] = time.perf_counter()
+                    if len(calibrated) == trackers:  # all streaming: the steady state begins
+                        steady.extend([time.perf_counter() + 2.0, time.process_time()])
+                return out
 
             pipe.push = push  # type: ignore[method-assign]
             pipe.on_closed = lambda seg, msg, cur=cur, tid=tid: arrived.__setitem__(
@@ -555,13 +568,22 @@ def capacity(
         asyncio.run(serve(jobs, asyncio.Event()))
         cpu = time.process_time() - cpu0
         wall = time.perf_counter() - t_start
+        t_end, cpu_end = time.perf_counter(), time.process_time()
         rss1 = peak_rss[0]
         sub.wait_for(len(arrived), 30)
         sub.close()
     finally:
         if old_aff is not None:
             os.sched_setaffinity(0, old_aff)
-    cut = min(starts, default=t_start) + warmup_s
+    # the steady state: every tracker calibrated (the IK's one-time calibration stalls the
+    # core for ~1 s a tracker), plus 2 s to catch up; never earlier than warmup_s
+    cut = max(min(starts, default=t_start) + warmup_s, steady[0] if steady else t_end)
+    # CPU per tracker in the steady state (measured from 2 s before `steady[0]`)
+    steady_frac = (
+        (cpu_end - steady[1]) / trackers / max(1e-9, t_end - steady[0] + 2.0)
+        if steady
+        else float("nan")
+    )
     lat = [(sub.received[k] - t) * 1e3 for k, t in arrived.items() if k in sub.received and t > cut]
     warm = [x for due, x in lateness if due > cut]
     late = sum(1 for x in warm if x > 1 / 30) / max(1, len(warm))
@@ -580,8 +602,10 @@ def capacity(
         "loadavg_1min": os.getloadavg()[0],
         # CPU time this process spent per tracker per second of stream (start-up included):
         # what one tracker costs, whatever else the machine runs
-        "core_fraction_per_tracker": cpu / trackers / float(rec.t[-1] - rec.t[0]),
-        "trackers_per_core_from_cpu": trackers * float(rec.t[-1] - rec.t[0]) / cpu,
+        "core_fraction_per_tracker_total": cpu / trackers / float(rec.t[-1] - rec.t[0]),
+        "core_fraction_per_tracker": steady_frac,
+        "trackers_per_core_from_cpu": 1.0 / steady_frac if steady_frac > 0 else float("nan"),
+        "steady_s": max(0.0, t_end - cut),
         "mem_per_tracker_mib": max(0, rss1 - rss0) / 1024 / trackers,
     }
 
@@ -649,7 +673,7 @@ def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
     sizes = pick((2,), (4, 8), (5, 10, 20, 50, 100, 200))
     rows = []
     for n in sizes:
-        r = capacity(n, seconds=pick(12.0, 15.0, 30.0), warmup_s=pick(6.0, 8.0, 12.0))
+        r = capacity(n, seconds=pick(16.0, 30.0, 45.0), warmup_s=pick(6.0, 8.0, 12.0))
         rows.append(
             {
                 "trackers": n,

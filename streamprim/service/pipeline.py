@@ -327,21 +327,11 @@ async def run_tracker(
         for lst in listeners:
             await lst.start(info)
             started.append(lst)
-        it = source.chunks().__aiter__()
-        stopper = asyncio.ensure_future(stop.wait())
-        try:
-            while not stop.is_set():
-                nxt = asyncio.ensure_future(it.__anext__())
-                done, _ = await asyncio.wait({nxt, stopper}, return_when=asyncio.FIRST_COMPLETED)
-                if nxt not in done:
-                    nxt.cancel()
-                    with contextlib.suppress(asyncio.CancelledError, StopAsyncIteration):
-                        await nxt
-                    break
-                try:
-                    chunk = nxt.result()
-                except StopAsyncIteration:
-                    break
+
+        async def stream() -> None:
+            # one task for the whole stream (not one per chunk): a stop cancels it where it
+            # waits for the source; the processing of a chunk is never cut in the middle
+            async for chunk in source.chunks():
                 for lst in started:
                     lst.on_samples(chunk)
                     if chunk.faults:
@@ -353,10 +343,21 @@ async def run_tracker(
                     # is processed (it needs a few loop turns: wake, publish, socket write)
                     for _ in range(SEND_TURNS):
                         await asyncio.sleep(0)
+                if stop.is_set():
+                    return
+
+        reader = asyncio.ensure_future(stream())
+        stopper = asyncio.ensure_future(stop.wait())
+        try:
+            await asyncio.wait({reader, stopper}, return_when=asyncio.FIRST_COMPLETED)
         finally:
             stopper.cancel()
-            with contextlib.suppress(Exception):
-                await it.aclose()  # type: ignore[attr-defined]
+            if not reader.done():
+                reader.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await reader
+        if not reader.cancelled():
+            reader.result()  # re-raise what the source or a stage raised
     except StreamprimError as exc:
         error = exc
     finally:

@@ -230,20 +230,21 @@ class LiveSource:
             log.info("%sopened %s at %d baud", who, self.port, self.baud)
 
     def _in_time_order(self, recs: list[Any]) -> list[Any]:
-        # The recording contract and the stages need non-decreasing times; a record whose
-        # read time is earlier than one already passed on (seen after resyncs) is left out
+        # The stages need increasing times (a segment's samples strictly so); the device
+        # sends a record at most every 1/120 s, so a record whose read time is not after
+        # the previous one's (seen around resyncs) is a timing artefact: it is left out
         # and counted, never allowed to break the stream.
         out = []
         for r in recs:
-            if r.t < self._last_t:
+            if r.t <= self._last_t:
                 self.backwards += 1
                 self._faults += 1
                 now = time.monotonic()
                 if now - self._backwards_logged > 60:
                     self._backwards_logged = now
                     log.warning(
-                        "tracker %s: record of station %d timed %.1f ms before the previous "
-                        "one; left out (%d so far)",
+                        "tracker %s: record of station %d timed %.1f ms before (or with) the "
+                        "previous one; left out (%d so far)",
                         self.tracker,
                         r.station,
                         (self._last_t - r.t) * 1e3,
