@@ -1,13 +1,15 @@
 """Every command shown in the documentation runs.
 
-The fenced ``sh`` blocks of README.md and docs/*.md are run, page by page and in order, in a
+The fenced ``sh`` blocks of README.md and docs/*.md (and docker/README.md, whose blocks all
+need a Docker host) are run, page by page and in order, in a
 scratch directory laid out like a clone of the repository (``docs/``, ``docker/``,
 ``drivers/``, ``models/`` and ``README.md`` linked in) plus a small corpus in ``corpus/``
 (``streamprim corpus --out corpus --subjects 2 --stimuli 3``), with ``streamprim`` on PATH
 and a real Mosquitto broker as ``$STREAMPRIM_BROKER``; ``mqtt://localhost:1883`` in a
 command means that broker. The markers after the language word (docs/development.md):
 
-* ``sh``: run, as one bash script (``bash -e``, as pasted into a shell: a pipe's status is its last command's); it must exit 0 within two minutes;
+* ``sh``: run, as one bash script (``bash -e``, as pasted into a shell: a pipe's status is
+  its last command's); it must exit 0 within two minutes;
 * ``sh background``: a command that runs until stopped. It is started, the test waits for
   its first line of output (it is ready), runs the page's next ``sh`` block, then sends
   SIGINT (Ctrl-C) and expects a clean exit (0 or 130, no traceback);
@@ -43,7 +45,7 @@ from conftest import Mosquitto, mosquitto_available
 from streamprim.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), ROOT / "docker" / "README.md"]
 LINKED = ("docs", "docker", "drivers", "models", "README.md", "LICENSE")
 NOT_RUN = {"hardware", "host"}
 SHELLS = {"sh", "bash", "shell"}
