@@ -73,6 +73,7 @@ def test_demo_streams_classifies_prints_and_renders(tmp_path: Path) -> None:
     assert not summary["interrupted"]
     lat = summary["latency_ms"]
     assert lat["samples"] + len(lat["with_ik_calibration"]) == len(rows)
+    assert lat["samples"] >= 1, "no segment closed after the IK's calibration"
     assert 0 < lat["p50"] <= lat["p99"] < 10_000
     assert 0 < summary["reconstruction_rms_deg"]["median"] < 90
     assert summary["tracking"] is not None

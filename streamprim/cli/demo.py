@@ -1,6 +1,6 @@
 """The whole pipeline on this machine, with no hardware and no broker: watch it work.
 
-Starts, in one process:
+Starts, in this process (the humanoid in a second one, so that it has a core of its own):
 
   1. a simulated FASTRAK on a pseudo-terminal, streaming movements of the synthetic
      imitation corpus (four receivers on a right arm, 120 Hz cycle, as the device does);
@@ -9,14 +9,17 @@ Starts, in one process:
   3. the live daemon (`streamprim run`) reading the pseudo-terminal with the shipped model:
      joint angles, filter, SEG-2, projection on the primitives, nearest cluster;
   4. a subscriber (`streamprim listen`) that prints each classified segment as it arrives;
-  5. the MuJoCo humanoid (`streamprim mirror`) replaying each received segment on its arm,
-     rendered to a video.
+  5. the MuJoCo humanoid (`streamprim mirror`) replaying each received segment on its arm
+     from the message alone, rendered to a video.
 
 After --seconds (or Ctrl-C) it stops the tracker, lets the daemon finish the last segment
 and deliver everything, and prints a summary: segments (known / unknown), end-to-end
 latency (last byte of the record that closed a segment -> subscriber), reconstruction
-error, the simulated arm's tracking error, and where the video is. Everything it wrote is
-in --out: the video, segments.jsonl (what the subscriber received) and summary.json.
+error, the simulated arm's tracking error, and where the video is. The daemon calibrates
+the arm from the first 10 s of the stream, so the first segments come out together then
+(their latency, which includes the calibration, is reported apart). Everything it wrote
+is in --out: the video, segments.jsonl (what the subscriber received) and summary.json.
+Ctrl-C once stops early and still summarises; twice skips the waiting for the arm.
 
   streamprim demo
   streamprim demo --seconds 60 --out /tmp/demo
@@ -324,13 +327,11 @@ def _video_path(out: Path, choice: str | None) -> tuple[Path | None, str]:
         return None, "no video (--video none)"
     from streamprim.sim.render import ensure_headless_gl
 
-    ensure_headless_gl()
-    try:
-        import mujoco  # noqa: F401
-    except ImportError as exc:  # pragma: no cover - mujoco is a dependency
-        return None, f"no video: MuJoCo cannot be imported ({exc})"
+    ensure_headless_gl()  # in the environment the mirror process inherits
     from importlib.util import find_spec
 
+    if find_spec("mujoco") is None:  # pragma: no cover - mujoco is a dependency
+        return None, "no video: MuJoCo is not installed"
     has_mp4 = find_spec("imageio") is not None and find_spec("imageio_ffmpeg") is not None
     kind = choice or ("mp4" if has_mp4 else "gif")
     if kind == "mp4" and not has_mp4:
@@ -843,6 +844,17 @@ def _fmt(v: float, unit: str, digits: int = 1) -> str:
     return f"{v:.{digits}f} {unit}" if v is not None and math.isfinite(v) else "n/a"
 
 
+def _no_nan(x: Any) -> Any:
+    """JSON has no NaN: what could not be measured is null."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _no_nan(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_no_nan(v) for v in x]
+    return x
+
+
 def print_summary(console: Console, s: dict[str, Any]) -> None:
     lat = s["latency_ms"]
     console.say("")
@@ -896,6 +908,6 @@ def run(args: argparse.Namespace) -> int:
     result = asyncio.run(_run_demo(args, console))
     summary = result.summary()
     summary["out"] = str(args.out)
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
+    (args.out / "summary.json").write_text(json.dumps(_no_nan(summary), indent=2) + "\n")
     print_summary(console, summary)
     return 0
