@@ -22,7 +22,6 @@ core".
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -304,26 +303,18 @@ def bench_pipeline_training(quick: bool, out: Path) -> dict[str, Any]:
             coeffs = (x - pca.mean) @ pca.eigenvectors[:, :f]
             for name, (kind, fn) in variants.items():
                 data = x if kind == "pca" else coeffs
-                # full mode repeats the small sizes; quick and smoke time the traced run
-                small = n <= 2_500 and pick(False, False, True)
-                rep = 3 if small else 0
+                # untraced timing (full mode: median of 3 up to 2,500 segments), then one
+                # traced run for the peak memory: tracemalloc slows sklearn's Python-level
+                # work several times over, so it never times anything
+                rep = pick(1, 1, 3) if n <= 2_500 else 1
                 times, qual = [], None
                 for _ in range(rep):
                     dt, qual = once(lambda fn=fn, data=data: fn(data))
                     times.append(dt)
-                # Peak memory from one traced run. Above 2,500 segments (minutes of work)
-                # that run is also the timing; the traced / untraced time ratio at the
-                # smaller sizes shows what tracing costs (tracemalloc_overhead).
-                t0 = time.perf_counter()
-                mem, q2 = peak_memory_mib(lambda fn=fn, data=data: fn(data))
-                traced_s = time.perf_counter() - t0
-                if not small:
-                    times, qual = [traced_s], q2
+                mem, _ = peak_memory_mib(lambda fn=fn, data=data: fn(data))
                 results[name][n] = {
                     "s": float(np.median(times)),
                     "runs": len(times),
-                    "timed_under_tracemalloc": not small,
-                    "traced_s": traced_s,
                     "peak_mib": mem,
                     "quality": qual,
                 }
@@ -364,12 +355,6 @@ def bench_pipeline_training(quick: bool, out: Path) -> dict[str, Any]:
             }
         )
     slopes = {name: _slope(by_n) for name, by_n in results.items()}
-    overhead = [
-        r["traced_s"] / r["s"]
-        for by_n in results.values()
-        for r in by_n.values()
-        if not r["timed_under_tracemalloc"] and r["s"] > 0.05
-    ]
     slopes["PrimitiveModel.fit, whole"] = _slope(whole)
     figs = _plot_training(out, results, whole)
     prep = segs.timings
@@ -380,19 +365,12 @@ def bench_pipeline_training(quick: bool, out: Path) -> dict[str, Any]:
         "(`synthesise`: resampled, rescaled, shifted and smoothly perturbed); f = 30, "
         "k = 100, single-threaded; "
         + pick(
-            "one run per size, under tracemalloc (peak memory: what the fit allocates "
-            "beyond its input)",
-            "one run per size, under tracemalloc (peak memory: what the fit allocates "
-            "beyond its input)",
-            "median of 3 runs up to 2,500 segments; peak memory (what the fit allocates "
-            "beyond its input) from one run under tracemalloc, which above 2,500 segments "
-            "is also the timed run",
+            "one run per size",
+            "one run per size",
+            "median of 3 runs up to 2,500 segments, one above",
         )
-        + (
-            f" (tracing costs x{np.median(overhead):.2f} in time where both were measured)"
-            if overhead
-            else ""
-        )
+        + "; peak memory (what the fit allocates beyond its input) from a separate run under "
+        "tracemalloc"
         + (
             ". Log-log slopes over sizes >= 2,500 (1 = linear): "
             + ", ".join(f"{n} {s:.2f}" for n, s in slopes.items())
@@ -411,10 +389,6 @@ def bench_pipeline_training(quick: bool, out: Path) -> dict[str, Any]:
         "variants": {n: {str(s): r for s, r in v.items()} for n, v in results.items()},
         "primitive_model_fit": {str(s): r for s, r in whole.items()},
         "loglog_slopes": slopes,
-        "tracemalloc_overhead": {
-            "median_traced_over_untraced": float(np.median(overhead)) if overhead else None,
-            "runs_compared": len(overhead),
-        },
         "corpus_prep": {**prep, "cached": segs.cached, "recordings": segs.recordings},
         "table": rows,
         "figures": figs,
