@@ -22,6 +22,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 # every benchmark the suite must have; the report is keyed by these names
 EXPECTED = {
+    "fastrak_decode",
+    "fastrak_latency",
     "pipeline_stages",
     "pipeline_training",
     "peers_classification",
