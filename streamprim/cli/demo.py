@@ -1,9 +1,10 @@
 """The whole pipeline on this machine, with no hardware and no broker: watch it work.
 
-Starts, in this process (the humanoid in a second one, so that it has a core of its own):
+Starts, on this machine (the simulated tracker and the humanoid as child processes, as a
+device and a consumer elsewhere would be, so that neither disturbs the daemon's timing):
 
-  1. a simulated FASTRAK on a pseudo-terminal, streaming movements of the synthetic
-     imitation corpus (four receivers on a right arm, 120 Hz cycle, as the device does);
+  1. a simulated FASTRAK on a pseudo-terminal (`streamprim emulate`), streaming movements
+     of the synthetic imitation corpus (four receivers on a right arm, 120 Hz cycle);
   2. an MQTT broker on a free local port: Mosquitto when `mosquitto` is on PATH, else an
      embedded one (amqtt, in the `demo` extra);
   3. the live daemon (`streamprim run`) reading the pseudo-terminal with the shipped model:
@@ -775,66 +776,66 @@ class SimulatedTracker:
     open_source: Callable[[], Any]
 
 
-def corpus_motion(seconds: float, *, seed: int = 0, subject: int = 1) -> tuple[Any, list[str]]:
-    """Movements of the synthetic corpus, one stimulus after another, as emulator motion.
-
-    One subject (one arm, one sensor placement, so the IK's calibration holds throughout)
-    imitating stimuli 1, 2, 3, ... back to back, as `streamprim emulate` plays them, but
-    only as many as cover ``seconds`` (plus a margin): each takes a while to generate.
-    Returns the :class:`fastrak.emulator.Motion` and the corpus item names.
-    """
-    import numpy as np
-    from fastrak.emulator import Motion
-
-    from streamprim.cli.emulate import motion_from_recording
-    from streamprim.corpus import generate_item
-
-    ts: list[Any] = []
-    ps: list[Any] = []
-    qs: list[Any] = []
-    names: list[str] = []
-    offset = 0.0
-    for stimulus in range(1, 21):
-        if offset > seconds + 5.0:
-            break
-        item = generate_item(subject, stimulus, seed=seed)
-        m = motion_from_recording(item.recording, 4)
-        t = np.asarray(m.t, np.float64)
-        ts.append(t + offset)
-        ps.append(m.positions)
-        qs.append(m.quaternions)
-        names.append(item.name)
-        offset = float(np.max(ts[-1][-1])) + 1.0 / 30
-    return Motion(np.concatenate(ts), np.concatenate(ps), np.concatenate(qs)), names
+def demo_stimuli(seconds: float) -> int:
+    """How many corpus stimuli (about 12 s each) cover ``seconds`` with a margin (1..20)."""
+    return max(1, min(20, math.ceil((seconds + 5.0) / 12.0)))
 
 
 @contextlib.asynccontextmanager
 async def simulated_tracker(
     work: Path, *, seconds: float, seed: int
 ) -> AsyncIterator[SimulatedTracker]:
-    """The simulated FASTRAK on a pseudo-terminal, in a thread, for the demo's lifetime."""
-    from fastrak.clock import SystemClock
-    from fastrak.emulator import EmulatorConfig, FastrakDevice, PtyEmulator
+    """`streamprim emulate` on a pseudo-terminal, as a child process, for the demo's lifetime.
 
+    A device of its own: its 120 Hz cycle is paced by its own interpreter, not by the
+    daemon's, as a real FASTRAK's is. It plays corpus subject 1 imitating the first few
+    stimuli (looped), prints its pseudo-terminal's path and keeps ``work/fastrak`` pointing
+    at it; SIGTERM ends it.
+    """
+    import signal
+
+    from streamprim.errors import DeviceError
     from streamprim.service.config import TrackerConfig
     from streamprim.service.sources import open_live_source
 
-    motion, names = await asyncio.to_thread(corpus_motion, seconds, seed=seed)
-    clock = SystemClock()
-    config = EmulatorConfig(stations=4, baud=115200, loop=True, seed=seed)
-    device = FastrakDevice(motion, config, start=clock.now())
+    n = demo_stimuli(seconds)
     link = work / "fastrak"
-    emulator = PtyEmulator(device, link=link, clock=clock).start()
+    errlog = work / "emulate.log"
+    errfile = errlog.open("wb")
+    proc = await asyncio.create_subprocess_exec(
+        *(sys.executable, "-P", "-m", "streamprim", "-q", "emulate", "--loop"),
+        *("--subject", "1", "--stimuli", f"1-{n}", "--seed", str(seed), "--link", str(link)),
+        stdout=asyncio.subprocess.PIPE,
+        stderr=errfile,
+        start_new_session=True,  # Ctrl-C is the demo's to handle
+    )
+    errfile.close()
     try:
-        listing = ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")
+        assert proc.stdout is not None
+        try:
+            first = await asyncio.wait_for(proc.stdout.readline(), 60)
+        except TimeoutError:
+            first = b""
+        path = first.decode().strip()
+        if not path:
+            err = errlog.read_text(errors="replace").strip().splitlines()
+            why = err[-1] if err else "no output"
+            raise DeviceError(f"the simulated FASTRAK did not start: {why}")
+        stimuli = "stimulus 1" if n == 1 else f"stimuli 1-{n}"
         yield SimulatedTracker(
-            str(emulator.path),
-            f"simulated FASTRAK on {emulator.path} (4 receivers, 115200 baud, 120 Hz "
-            f"cycle), playing corpus subject 1: {listing}",
+            path,
+            f"simulated FASTRAK on {path} (4 receivers, 115200 baud, 120 Hz cycle), playing "
+            f"corpus subject 1 imitating {stimuli}, looped",
             lambda: open_live_source(TrackerConfig(id=DEMO_TRACKER, port=str(link))),
         )
     finally:
-        await asyncio.to_thread(emulator.stop)
+        if proc.returncode is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                await asyncio.wait_for(proc.wait(), 10)
+            except TimeoutError:
+                proc.kill()
+                await proc.wait()
 
 
 # ---------------------------------------------------------------------------- the command
