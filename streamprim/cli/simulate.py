@@ -154,7 +154,9 @@ def _fmt_row(label: str, err: dict[str, Any]) -> str:
     return f"  {label:<44} {per}   overall {err['rms_overall_deg']:5.2f}  (max {worst:.2f})"
 
 
-def print_report(d: dict[str, Any], recording: Path, out: Any = sys.stdout) -> None:
+def print_report(d: dict[str, Any], recording: Path, out: Any = None) -> None:
+    # sys.stdout is looked up at call time: a default bound at import would keep a stale stream
+    out = sys.stdout if out is None else out
     s = d["settings"]
     gc = "on" if s["gravity_compensation"] else "off"
     print(f"recording {recording}: {d['segments']} segments, model {s['model']}", file=out)
