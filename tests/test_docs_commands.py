@@ -5,8 +5,10 @@ need a Docker host) are run, page by page and in order, in a
 scratch directory laid out like a clone of the repository (``docs/``, ``docker/``,
 ``drivers/``, ``models/`` and ``README.md`` linked in) plus a small corpus in ``corpus/``
 (``streamprim corpus --out corpus --subjects 2 --stimuli 3``), with ``streamprim`` on PATH
-and a real Mosquitto broker as ``$STREAMPRIM_BROKER``; ``mqtt://localhost:1883`` in a
-command means that broker. The markers after the language word (docs/development.md):
+and a real Mosquitto broker on a free port: ``mqtt://localhost:1883`` in a command means
+that broker. No ``STREAMPRIM_*`` variable is set, as in a reader's shell (a ``replay``
+without ``--broker`` prints, as the page says). The markers after the language word
+(docs/development.md):
 
 * ``sh``: run, as one bash script (``bash -e``, as pasted into a shell: a pipe's status is
   its last command's); it must exit 0 within two minutes;
@@ -198,11 +200,10 @@ def _env(broker: Mosquitto) -> dict[str, str]:
     env = dict(os.environ)
     bindir = str(Path(sys.executable).parent)
     env["PATH"] = bindir + os.pathsep + env.get("PATH", "")
-    env["STREAMPRIM_BROKER"] = broker.url
     env.setdefault("MUJOCO_GL", "egl")
     env["PYTHONUNBUFFERED"] = "1"
-    for var in ("STREAMPRIM_CONFIG", "STREAMPRIM_TRACKER", "STREAMPRIM_PORT"):
-        env.pop(var, None)
+    for var in [v for v in env if v.startswith("STREAMPRIM_")]:
+        env.pop(var)
     return env
 
 
