@@ -13,7 +13,7 @@ import logging
 import math
 import time
 from collections.abc import AsyncIterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -183,6 +183,10 @@ def write_capture_of(rec: Recording, path: Path, *, chunk_records: int = 4) -> N
             w.write(data, float(rec.t[b - 1]))
 
 
+_RETIME_GAP_S = 1e-4
+"""How far past the previous record a record read with an earlier or equal time goes (s)."""
+
+
 class LiveSource:
     """A FASTRAK on a serial port (or ``fastrak-sim://`` URL), through the async transport.
 
@@ -211,11 +215,11 @@ class LiveSource:
         self.description = port
         self.orientation_kind: OrientationKind | None = None
         self.flagged = 0
-        self.backwards = 0
+        self.retimed = 0
         self._faults = 0
         self._rejected_seen = 0
         self._last_t = -math.inf
-        self._backwards_logged = -math.inf
+        self._retimed_logged = -math.inf
 
     def _on_event(self, ev: object) -> None:
         kind = getattr(ev, "kind", "")
@@ -230,27 +234,28 @@ class LiveSource:
             log.info("%sopened %s at %d baud", who, self.port, self.baud)
 
     def _in_time_order(self, recs: list[Any]) -> list[Any]:
-        # The stages need increasing times (a segment's samples strictly so); the device
-        # sends a record at most every 1/120 s, so a record whose read time is not after
-        # the previous one's (seen around resyncs) is a timing artefact: it is left out
-        # and counted, never allowed to break the stream.
+        # The stages need strictly increasing sample times. The transport back-dates each
+        # record to its first byte but never before what came already, so a burst read late
+        # can carry the previous record's time. The record itself is intact: it is kept and
+        # its time nudged just past the previous one (counted, logged once a minute), since
+        # dropping good data for a host-timing artefact would lose samples.
         out = []
         for r in recs:
             if r.t <= self._last_t:
-                self.backwards += 1
-                self._faults += 1
+                self.retimed += 1
                 now = time.monotonic()
-                if now - self._backwards_logged > 60:
-                    self._backwards_logged = now
-                    log.warning(
-                        "tracker %s: record of station %d timed %.1f ms before (or with) the "
-                        "previous one; left out (%d so far)",
+                if now - self._retimed_logged > 60:
+                    self._retimed_logged = now
+                    log.info(
+                        "tracker %s: record of station %d read %.1f ms before (or with) the "
+                        "previous one; retimed %.1f ms after it (%d so far)",
                         self.tracker,
                         r.station,
                         (self._last_t - r.t) * 1e3,
-                        self.backwards,
+                        _RETIME_GAP_S * 1e3,
+                        self.retimed,
                     )
-                continue
+                r = replace(r, t=self._last_t + _RETIME_GAP_S)
             self._last_t = r.t
             out.append(r)
         return out
