@@ -670,12 +670,11 @@ def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
     from benchmarks._data import begin, pick
 
     begin(quick)
-    # quick: one size, so that --quick stays under two minutes; smoke: short enough for the
-    # test suite's smoke run (tests/test_benchmarks.py)
+    # quick: one size, so that the suite's --quick run stays under two minutes
     sizes = pick((2,), (8,), (5, 10, 20, 50, 100, 200))
     rows = []
     for n in sizes:
-        r = capacity(n, seconds=pick(8.0, 30.0, 45.0), warmup_s=pick(4.0, 8.0, 12.0))
+        r = capacity(n, seconds=pick(16.0, 30.0, 45.0), warmup_s=pick(6.0, 8.0, 12.0))
         rows.append(
             {
                 "trackers": n,
