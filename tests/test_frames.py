@@ -136,3 +136,62 @@ def test_reset_and_clone() -> None:
     assert asm.pending == 0
     assert asm.frames_out == 0
     assert asm.flush().incomplete == ()
+
+
+@pytest.mark.parametrize("kind", [None, "euler", "quaternion"])
+def test_sample_by_sample_equals_whole_with_dropped_rows(kind: str | None) -> None:
+    # the per-sample path (live: one record per call) and the array path give the same
+    # frames and the same incomplete groups, also across a switch between the two
+    rec = stream(30, drop=(3, 9, 10, 40, 77, 78, 79, 101))
+    ori = rec.orientation
+    assert ori is not None
+    if kind == "euler":
+        ori = ori[:, :3]
+    use = None if kind is None else ori
+    whole = FrameAssembler(4, kind)  # type: ignore[arg-type]
+    ref = whole.push(rec.t, rec.station, rec.xyz, use)
+    ref_inc = list(ref.incomplete) + list(whole.flush().incomplete)
+    one = FrameAssembler(4, kind)  # type: ignore[arg-type]
+    outs = []
+    i = 0
+    while i < len(rec):
+        if i == 60:
+            # a large chunk in the middle goes through the array path
+            outs.append(
+                one.push(
+                    rec.t[60:97],
+                    rec.station[60:97],
+                    rec.xyz[60:97],
+                    None if use is None else use[60:97],
+                )
+            )
+            i = 97
+            continue
+        o = None if use is None else use[i]
+        if i % 7 == 3:
+            outs.append(
+                one.push(
+                    rec.t[i : i + 1],
+                    rec.station[i : i + 1],
+                    rec.xyz[i : i + 1],
+                    None if use is None else use[i : i + 1],
+                )
+            )
+        elif i % 11 == 5:
+            outs.append(one.push_sample(float(rec.t[i]), int(rec.station[i]), rec.xyz[i], o))
+        else:
+            outs.append(one.push_sample(rec.t[i], rec.station[i], rec.xyz[i], o))
+        i += 1
+    outs.append(one.flush())
+    frames = Frames.concatenate([o.frames for o in outs if len(o.frames)])
+    inc = [x for o in outs for x in o.incomplete]
+    assert np.array_equal(frames.t, ref.frames.t)
+    assert np.array_equal(frames.positions, ref.frames.positions)
+    assert np.array_equal(frames.station_t, ref.frames.station_t)
+    if kind is None:
+        assert frames.orientation is None
+    else:
+        assert np.array_equal(frames.orientation, ref.frames.orientation)  # type: ignore[arg-type]
+    assert inc == ref_inc
+    assert one.frames_out == whole.frames_out
+    assert one.incomplete_count == whole.incomplete_count

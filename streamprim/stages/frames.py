@@ -30,6 +30,11 @@ from streamprim.recordings import (
 
 FloatArray = NDArray[np.float64]
 
+FAST_PUSH_MAX = 16
+"""Pushes of at most this many samples (the live case: one record or one frame per call)
+take a per-sample path in plain Python, which gives exactly the frames the array path
+gives (the grouping rule looks at consecutive samples only) at a fraction of its cost."""
+
 
 @dataclass(frozen=True)
 class IncompleteFrame:
@@ -61,6 +66,11 @@ class FrameAssembler:
     State: the samples of the frame in progress (fewer than s) and counters.
     """
 
+    _pt: list[float]
+    _pst: list[int]
+    _pxyz: list[list[float]]
+    _pori: list[list[float]]
+
     def __init__(
         self, stations: int = MAX_STATIONS, orientation_kind: OrientationKind | None = None
     ) -> None:
@@ -77,10 +87,8 @@ class FrameAssembler:
 
     def reset(self) -> None:
         """Forget the frame in progress and the counters."""
-        self._t = np.zeros(0)
-        self._st = np.zeros(0, dtype=np.int64)
-        self._xyz = np.zeros((0, 3))
-        self._ori = np.zeros((0, self._k))
+        self.reset_pending()
+        self._empty = AssembledFrames(Frames.empty(self.stations, self.orientation_kind), ())
         self.frames_out = 0
         """Complete frames emitted so far."""
         self.incomplete_count = 0
@@ -93,7 +101,7 @@ class FrameAssembler:
     @property
     def pending(self) -> int:
         """Samples held for the frame in progress."""
-        return int(self._t.shape[0])
+        return len(self._pt)
 
     def push(
         self,
@@ -108,6 +116,15 @@ class FrameAssembler:
         Returns the frames completed by these samples and the incomplete groups closed by
         them. Raises :class:`RecordingError` (state unchanged) on malformed input.
         """
+        if (
+            isinstance(t, np.ndarray)
+            and isinstance(station, np.ndarray)
+            and isinstance(xyz, np.ndarray)
+            and 0 < t.shape[0] <= FAST_PUSH_MAX
+        ):
+            fast = self._push_small(t, station, xyz, orientation)
+            if fast is not None:
+                return fast
         tt = np.atleast_1d(np.asarray(t, dtype=np.float64))
         st_in = np.atleast_1d(np.asarray(station))
         m = tt.shape[0]
@@ -137,10 +154,11 @@ class FrameAssembler:
                 )
         else:
             ori = np.zeros((m, 0))
-        all_t = np.concatenate([self._t, tt])
-        all_st = np.concatenate([self._st, st])
-        all_xyz = np.concatenate([self._xyz, pos])
-        all_ori = np.concatenate([self._ori, ori])
+        q = len(self._pt)
+        all_t = np.concatenate([np.array(self._pt, dtype=np.float64), tt])
+        all_st = np.concatenate([np.array(self._pst, dtype=np.int64), st])
+        all_xyz = np.concatenate([np.array(self._pxyz, dtype=np.float64).reshape(q, 3), pos])
+        all_ori = np.concatenate([np.array(self._pori, dtype=np.float64).reshape(q, self._k), ori])
         s = self.stations
         g = group_stations(all_st, s)
         ng = g.starts.shape[0]
@@ -163,11 +181,100 @@ class FrameAssembler:
             for i in np.flatnonzero(closed & ~g.complete).tolist()
         )
         rest = int(g.starts[-1]) if ng and not closed[-1] else all_t.shape[0]
-        self._t, self._st = all_t[rest:].copy(), all_st[rest:].copy()
-        self._xyz, self._ori = all_xyz[rest:].copy(), all_ori[rest:].copy()
+        self._pt, self._pst = all_t[rest:].tolist(), all_st[rest:].tolist()
+        self._pxyz, self._pori = all_xyz[rest:].tolist(), all_ori[rest:].tolist()
         self.frames_out += len(frames)
         self.incomplete_count += len(incomplete)
         return AssembledFrames(frames, incomplete)
+
+    def _push_small(
+        self,
+        t: NDArray[np.generic],
+        station: NDArray[np.generic],
+        xyz: NDArray[np.generic],
+        orientation: ArrayLike | None,
+    ) -> AssembledFrames | None:
+        """The per-sample path for a few samples; None (nothing changed) when the input is
+        not plainly valid, so that :meth:`push` validates it and names what is wrong."""
+        m = t.shape[0]
+        if (
+            t.ndim != 1
+            or station.shape != (m,)
+            or xyz.shape != (m, 3)
+            or t.dtype.kind != "f"
+            or station.dtype.kind not in "iu"
+            or xyz.dtype.kind != "f"
+        ):
+            return None
+        k = self._k
+        ori_rows: list[list[float]] | None = None
+        if k:
+            if not isinstance(orientation, np.ndarray) or orientation.shape != (m, k):
+                return None
+            if orientation.dtype.kind != "f":
+                return None
+            ori_rows = orientation.tolist()
+        elif orientation is not None:
+            return None
+        st_l: list[int] = station.tolist()
+        s = self.stations
+        for x in st_l:
+            if not 1 <= x <= s:
+                return None
+        return self._add(t.tolist(), st_l, xyz.tolist(), ori_rows)
+
+    def _add(
+        self,
+        t_l: list[float],
+        st_l: list[int],
+        xyz_l: list[list[float]],
+        ori_l: list[list[float]] | None,
+    ) -> AssembledFrames:
+        """Add validated samples one by one (the grouping rule of
+        :func:`~streamprim.recordings.group_stations`: a group ends after station s, or
+        before a sample whose station does not exceed the previous one's)."""
+        s = self.stations
+        pt, pst, pxyz, pori = self._pt, self._pst, self._pxyz, self._pori
+        done_t: list[list[float]] = []
+        done_xyz: list[list[list[float]]] = []
+        done_ori: list[list[list[float]]] = []
+        incomplete: list[IncompleteFrame] = []
+        for i, x in enumerate(st_l):
+            if pst and x <= pst[-1]:
+                # the group in progress never ends with station s (that closes it), so a
+                # group closed by what follows is always incomplete
+                incomplete.append(self._incomplete(pt[0], pst))
+                pt, pst, pxyz, pori = [], [], [], []
+            pt.append(t_l[i])
+            pst.append(x)
+            pxyz.append(xyz_l[i])
+            if ori_l is not None:
+                pori.append(ori_l[i])
+            if x == s:
+                # stations strictly increase within a group: s of them ending at s is 1..s
+                if len(pst) == s:
+                    done_t.append(pt)
+                    done_xyz.append(pxyz)
+                    done_ori.append(pori)
+                else:
+                    incomplete.append(self._incomplete(pt[0], pst))
+                pt, pst, pxyz, pori = [], [], [], []
+        self._pt, self._pst, self._pxyz, self._pori = pt, pst, pxyz, pori
+        self.incomplete_count += len(incomplete)
+        if not done_t:
+            if not incomplete:
+                return self._empty
+            return AssembledFrames(self._empty.frames, tuple(incomplete))
+        self.frames_out += len(done_t)
+        station_t = np.array(done_t, dtype=np.float64)
+        frames = Frames(
+            t=station_t[:, 0].copy(),
+            positions=np.array(done_xyz, dtype=np.float64),
+            station_t=station_t,
+            orientation=np.array(done_ori, dtype=np.float64) if ori_l is not None else None,
+            orientation_kind=self.orientation_kind,
+        )
+        return AssembledFrames(frames, tuple(incomplete))
 
     def push_sample(
         self,
@@ -177,6 +284,23 @@ class FrameAssembler:
         orientation: ArrayLike | None = None,
     ) -> AssembledFrames:
         """Add one sample (as a driver delivers them): ``xyz`` ``(3,)`` cm."""
+        if (
+            isinstance(t, float)
+            and isinstance(station, int | np.integer)
+            and not isinstance(station, bool)
+            and 1 <= station <= self.stations
+            and isinstance(xyz, np.ndarray)
+            and xyz.shape == (3,)
+            and xyz.dtype.kind == "f"
+            and (orientation is None) == (self._k == 0)
+        ):
+            ori_l: list[list[float]] | None = None
+            if orientation is not None:
+                o = np.asarray(orientation, dtype=np.float64).reshape(-1)
+                if o.shape == (self._k,):
+                    ori_l = [o.tolist()]
+            if orientation is None or ori_l is not None:
+                return self._add([float(t)], [int(station)], [xyz.tolist()], ori_l)
         return self.push(
             [t],
             [station],
@@ -192,24 +316,29 @@ class FrameAssembler:
         """End of stream: report the frame in progress (if any) as incomplete."""
         inc: tuple[IncompleteFrame, ...] = ()
         if self.pending:
-            inc = (self._describe(self._t, self._st, 0, self.pending),)
+            inc = (self._incomplete(self._pt[0], self._pst),)
             self.incomplete_count += 1
         self.reset_pending()
         return AssembledFrames(Frames.empty(self.stations, self.orientation_kind), inc)
 
     def reset_pending(self) -> None:
         """Drop the frame in progress, keeping the counters."""
-        self._t = np.zeros(0)
-        self._st = np.zeros(0, dtype=np.int64)
-        self._xyz = np.zeros((0, 3))
-        self._ori = np.zeros((0, self._k))
+        # the frame in progress as plain lists (fewer than s samples): times (s), stations,
+        # xyz rows (cm), orientation rows
+        self._pt = []
+        self._pst = []
+        self._pxyz = []
+        self._pori = []
 
     def _describe(
         self, t: FloatArray, st: NDArray[np.int64], start: int, end: int
     ) -> IncompleteFrame:
-        have = tuple(int(x) for x in st[start:end])
+        return self._incomplete(float(t[start]), st[start:end].tolist())
+
+    def _incomplete(self, t: float, stations: list[int]) -> IncompleteFrame:
+        have = tuple(int(x) for x in stations)
         missing = tuple(x for x in range(1, self.stations + 1) if x not in have)
-        return IncompleteFrame(t=float(t[start]), stations=have, missing=missing)
+        return IncompleteFrame(t=float(t), stations=have, missing=missing)
 
 
 __all__ = ["AssembledFrames", "FrameAssembler", "IncompleteFrame"]
