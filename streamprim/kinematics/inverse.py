@@ -386,6 +386,295 @@ def _rot_x(deg: float) -> FloatArray:
 
 
 # --------------------------------------------------------------------------------------------
+# the solver's own algebra: every quantity one array per component, (n, 1) per frame or
+# (n, 4) per frame and sensor, written out with elementwise operations. Every frame's result
+# depends on that frame alone (no reduction runs across frames), so it is the same whatever
+# the batch, and a batch of one costs few operations.
+
+_Rot = tuple[
+    FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+    FloatArray, FloatArray, FloatArray,
+]  # fmt: skip
+"""A rotation per frame as its nine entries ``(r00, r01, ..., r22)``, each ``(n, 1)``."""
+
+_Vec = tuple[FloatArray, FloatArray, FloatArray]
+"""Points per frame and sensor as ``(x, y, z)``, each ``(n, 4)`` (cm), or per frame ``(n, 1)``."""
+
+
+def _s4(a: FloatArray) -> FloatArray:
+    """Sum over the four sensors: ``(n, 4)`` -> ``(n, 1)``, in a fixed order."""
+    return a[:, 0:1] + a[:, 1:2] + a[:, 2:3] + a[:, 3:4]
+
+
+class _Arm:
+    """:class:`ArmGeometry` laid out for the component algebra."""
+
+    def __init__(self, geom: ArmGeometry) -> None:
+        self.upper = float(geom.upper)
+        self.o1 = [float(v) for v in geom.o1]
+        self.ox = geom.fore[:, 0].copy()
+        self.oy = geom.fore[:, 1].copy()
+        self.oz = geom.fore[:, 2].copy()
+        self.my = np.array([self.o1[1], *self.oy.tolist()])  # (4,) y does not depend on er
+        # the closed-form start (see _initial_pose)
+        self.beta0 = float(np.sum(self.upper**2 + np.sum(geom.fore**2, axis=1)))
+        a_c, a_s = float(np.sum(self.oz)), float(np.sum(self.ox))
+        self.rho = math.hypot(a_c, a_s)
+        self.phi = math.atan2(a_s, a_c)
+
+    def model(self, er: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Sensors in the upper-arm frame for ``er`` ``(n, 1)`` rad: ``mx``, ``mz`` ``(n, 4)``
+        and ``dm/d(er)`` ``gx``, ``gz`` ``(n, 4)`` (``my`` is :attr:`my`, ``gy`` is 0)."""
+        n = er.shape[0]
+        c = np.cos(er)
+        s = np.sin(er)
+        t1 = c * self.ox + s * self.oz  # (n, 3)
+        t2 = c * self.oz - s * self.ox
+        mx = np.empty((n, 4))
+        mz = np.empty((n, 4))
+        gx = np.zeros((n, 4))
+        gz = np.zeros((n, 4))
+        mx[:, 0] = self.o1[0]
+        mz[:, 0] = self.o1[2]
+        mx[:, 1:] = t1
+        mz[:, 1:] = t2 + self.upper
+        gx[:, 1:] = t2
+        gz[:, 1:] = -t1
+        return mx, mz, gx, gz
+
+
+def _rt_p(r: _Rot, p: _Vec) -> _Vec:
+    """``R^T p`` per frame and sensor."""
+    px, py, pz = p
+    return (
+        r[0] * px + r[3] * py + r[6] * pz,
+        r[1] * px + r[4] * py + r[7] * pz,
+        r[2] * px + r[5] * py + r[8] * pz,
+    )
+
+
+def _chol4(
+    a00: FloatArray, a01: FloatArray, a02: FloatArray, a03: FloatArray,
+    a11: FloatArray, a12: FloatArray, a13: FloatArray,
+    a22: FloatArray, a23: FloatArray, a33: FloatArray,
+) -> tuple[FloatArray, ...]:  # fmt: skip
+    """Cholesky factor of symmetric positive definite 4x4 matrices (entries ``(n, 1)``):
+    ``(l00, l10, l20, l30, l11, l21, l31, l22, l32, l33)``."""
+    tiny = 1e-300  # J^T J is positive definite here; the floor only keeps NaN out
+    l00 = np.sqrt(np.maximum(a00, tiny))
+    l10 = a01 / l00
+    l20 = a02 / l00
+    l30 = a03 / l00
+    l11 = np.sqrt(np.maximum(a11 - l10 * l10, tiny))
+    l21 = (a12 - l20 * l10) / l11
+    l31 = (a13 - l30 * l10) / l11
+    l22 = np.sqrt(np.maximum(a22 - l20 * l20 - l21 * l21, tiny))
+    l32 = (a23 - l30 * l20 - l31 * l21) / l22
+    l33 = np.sqrt(np.maximum(a33 - l30 * l30 - l31 * l31 - l32 * l32, tiny))
+    return l00, l10, l20, l30, l11, l21, l31, l22, l32, l33
+
+
+def _chol4_solve(
+    lf: tuple[FloatArray, ...], b0: FloatArray, b1: FloatArray, b2: FloatArray, b3: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Solve ``L L^T x = b`` with the factor of :func:`_chol4`."""
+    l00, l10, l20, l30, l11, l21, l31, l22, l32, l33 = lf
+    y0 = b0 / l00
+    y1 = (b1 - l10 * y0) / l11
+    y2 = (b2 - l20 * y0 - l21 * y1) / l22
+    y3 = (b3 - l30 * y0 - l31 * y1 - l32 * y2) / l33
+    x3 = y3 / l33
+    x2 = (y2 - l32 * x3) / l22
+    x1 = (y1 - l21 * x2 - l31 * x3) / l11
+    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3) / l00
+    return x0, x1, x2, x3
+
+
+def _rot_exp(r: _Rot, wx: FloatArray, wy: FloatArray, wz: FloatArray) -> _Rot:
+    """``R exp([w]x)`` (Rodrigues, series below 1e-6 rad), ``w`` ``(n, 1)`` rad."""
+    th2 = wx * wx + wy * wy + wz * wz
+    th = np.sqrt(th2)
+    small = th < 1e-6
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th2 / 6.0, np.sin(ths) / ths)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / (ths * ths))
+    d = 1.0 - b * th2
+    bxy, bxz, byz = b * wx * wy, b * wx * wz, b * wy * wz
+    ax, ay, az = a * wx, a * wy, a * wz
+    e00, e01, e02 = d + b * wx * wx, bxy - az, bxz + ay
+    e10, e11, e12 = bxy + az, d + b * wy * wy, byz - ax
+    e20, e21, e22 = bxz - ay, byz + ax, d + b * wz * wz
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+    return (
+        r00 * e00 + r01 * e10 + r02 * e20,
+        r00 * e01 + r01 * e11 + r02 * e21,
+        r00 * e02 + r01 * e12 + r02 * e22,
+        r10 * e00 + r11 * e10 + r12 * e20,
+        r10 * e01 + r11 * e11 + r12 * e21,
+        r10 * e02 + r11 * e12 + r12 * e22,
+        r20 * e00 + r21 * e10 + r22 * e20,
+        r20 * e01 + r21 * e11 + r22 * e21,
+        r20 * e02 + r21 * e12 + r22 * e22,
+    )
+
+
+def _gn(
+    arm: _Arm, p: _Vec, r: _Rot, er: FloatArray, s: _Vec | None, info: bool = False
+) -> tuple[_Rot, FloatArray, _Vec | None, tuple[FloatArray, ...] | None]:
+    """One Gauss-Newton step, residuals ``e = m - R^T (p - s)`` (upper-arm frame), the right
+    perturbation ``R <- R exp([d]x)``, Jacobian ``[-[m]x, dm/d(er)]`` and, with the shoulder
+    free (``s`` given), ``I`` for its increment in the upper-arm frame.
+
+    ``p``: sensors ``(n, 4)`` per component, relative to the shoulder when ``s`` is None,
+    else in body axes. Returns the new ``(R, er, s)`` and, with ``info``, the shoulder's
+    information at the linearisation point (Schur complement of the normal equations, per
+    unit noise variance, body axes) as ``(i00, i01, i02, i11, i12, i22)``.
+    """
+    mx, mz, gx, gz = arm.model(er)
+    my = arm.my
+    q = _rt_p(r, p) if s is None else _rt_p(r, (p[0] - s[0], p[1] - s[1], p[2] - s[2]))
+    ex, ey, ez = mx - q[0], my - q[1], mz - q[2]
+    # H = sum_i J_i^T J_i: the rotation block is sum(|m|^2 I - m m^T)
+    mxx, myy, mzz = mx * mx, my * my, mz * mz
+    h00 = _s4(myy + mzz)
+    h11 = _s4(mxx + mzz)
+    h22 = _s4(mxx + myy)
+    h01 = -_s4(mx * my)
+    h02 = -_s4(mx * mz)
+    h12 = -_s4(my * mz)
+    h03 = _s4(my * gz)
+    h13 = _s4(mz * gx - mx * gz)
+    h23 = -_s4(my * gx)
+    h33 = _s4(gx * gx + gz * gz)
+    b0 = _s4(my * ez - mz * ey)
+    b1 = _s4(mz * ex - mx * ez)
+    b2 = _s4(mx * ey - my * ex)
+    b3 = _s4(gx * ex + gz * ez)
+    out_info: tuple[FloatArray, ...] | None = None
+    if s is None:
+        lf = _chol4(h00, h01, h02, h03, h11, h12, h13, h22, h23, h33)
+        x0, x1, x2, x3 = _chol4_solve(lf, -b0, -b1, -b2, -b3)
+        s_new = None
+    else:
+        # the shoulder block is 4 I: eliminate it (rows of H_xs: [M]x and (Gx, 0, Gz))
+        mx_, my_, mz_ = _s4(mx), float(np.sum(my)), _s4(mz)
+        gx_, gz_ = _s4(gx), _s4(gz)
+        ex_, ey_, ez_ = _s4(ex), _s4(ey), _s4(ez)
+        lf = _chol4(
+            h00 - 0.25 * (mz_ * mz_ + my_ * my_),
+            h01 + 0.25 * (my_ * mx_),
+            h02 + 0.25 * (mz_ * mx_),
+            h03 - 0.25 * (my_ * gz_),
+            h11 - 0.25 * (mz_ * mz_ + mx_ * mx_),
+            h12 + 0.25 * (mz_ * my_),
+            h13 - 0.25 * (mz_ * gx_ - mx_ * gz_),
+            h22 - 0.25 * (my_ * my_ + mx_ * mx_),
+            h23 + 0.25 * (my_ * gx_),
+            h33 - 0.25 * (gx_ * gx_ + gz_ * gz_),
+        )
+        x0, x1, x2, x3 = _chol4_solve(
+            lf,
+            -(b0 - 0.25 * (my_ * ez_ - mz_ * ey_)),
+            -(b1 - 0.25 * (mz_ * ex_ - mx_ * ez_)),
+            -(b2 - 0.25 * (mx_ * ey_ - my_ * ex_)),
+            -(b3 - 0.25 * (gx_ * ex_ + gz_ * ez_)),
+        )
+        # shoulder increment (upper-arm frame): -(E + H_sx x) / 4
+        dx = -0.25 * (ex_ + mz_ * x1 - my_ * x2 + gx_ * x3)
+        dy = -0.25 * (ey_ - mz_ * x0 + mx_ * x2)
+        dz = -0.25 * (ez_ + my_ * x0 - mx_ * x1 + gz_ * x3)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+        s_new = (
+            s[0] + (r00 * dx + r01 * dy + r02 * dz),
+            s[1] + (r10 * dx + r11 * dy + r12 * dz),
+            s[2] + (r20 * dx + r21 * dy + r22 * dz),
+        )
+        if info:
+            # 4 I - H_sx H_xx^-1 H_xs, with H_xx the rotation/er block alone
+            lx = _chol4(h00, h01, h02, h03, h11, h12, h13, h22, h23, h33)
+            zero = np.zeros_like(mx_)
+            ya = _chol4_solve(lx, zero, mz_, -my_ + zero, gx_)  # column x of H_xs
+            yb = _chol4_solve(lx, -mz_, zero, mx_, zero)  # column y
+            yc = _chol4_solve(lx, my_ + zero, -mx_, zero, gz_)  # column z
+            s00 = 4.0 - (mz_ * ya[1] - my_ * ya[2] + gx_ * ya[3])
+            s01 = -(mz_ * yb[1] - my_ * yb[2] + gx_ * yb[3])
+            s02 = -(mz_ * yc[1] - my_ * yc[2] + gx_ * yc[3])
+            s11 = 4.0 - (-mz_ * yb[0] + mx_ * yb[2])
+            s12 = -(-mz_ * yc[0] + mx_ * yc[2])
+            s22 = 4.0 - (my_ * yc[0] - mx_ * yc[1] + gz_ * yc[3])
+            # body axes: R S R^T
+            t00 = r00 * s00 + r01 * s01 + r02 * s02
+            t01 = r00 * s01 + r01 * s11 + r02 * s12
+            t02 = r00 * s02 + r01 * s12 + r02 * s22
+            t10 = r10 * s00 + r11 * s01 + r12 * s02
+            t11 = r10 * s01 + r11 * s11 + r12 * s12
+            t12 = r10 * s02 + r11 * s12 + r12 * s22
+            t20 = r20 * s00 + r21 * s01 + r22 * s02
+            t21 = r20 * s01 + r21 * s11 + r22 * s12
+            t22 = r20 * s02 + r21 * s12 + r22 * s22
+            out_info = (
+                t00 * r00 + t01 * r01 + t02 * r02,
+                t00 * r10 + t01 * r11 + t02 * r12,
+                t00 * r20 + t01 * r21 + t02 * r22,
+                t10 * r10 + t11 * r11 + t12 * r12,
+                t10 * r20 + t11 * r21 + t12 * r22,
+                t20 * r20 + t21 * r21 + t22 * r22,
+            )
+    return _rot_exp(r, x0, x1, x2), er + x3, s_new, out_info
+
+
+def _resid(arm: _Arm, p: _Vec, r: _Rot, er: FloatArray) -> FloatArray:
+    """RMS model-to-sensor distance (cm) ``(n, 1)``; ``p`` shoulder-relative."""
+    mx, mz, _, _ = arm.model(er)
+    q = _rt_p(r, p)
+    ex, ey, ez = mx - q[0], arm.my - q[1], mz - q[2]
+    return np.asarray(np.sqrt(_s4(ex * ex + ey * ey + ez * ez) * 0.25))
+
+
+def _start(arm: _Arm, geom: ArmGeometry, p: _Vec) -> tuple[_Rot, FloatArray]:
+    """Closed-form start (see :func:`_initial_pose`) from shoulder-relative sensors."""
+    px, py, pz = p
+    n = px.shape[0]
+    d2 = px[:, 1:] ** 2 + py[:, 1:] ** 2 + pz[:, 1:] ** 2
+    beta = ((d2[:, 0:1] + d2[:, 1:2] + d2[:, 2:3]) - arm.beta0) / (2.0 * arm.upper)
+    base = np.arccos(np.clip(beta / arm.rho, -1.0, 1.0))
+    best_r = np.empty((n, 3, 3))
+    best_er = np.empty((n, 1))
+    best_cost = np.full((n, 1), np.inf)
+    my = arm.my
+    for sign in (1.0, -1.0):
+        er = sign * base - arm.phi
+        mx, mz, _, _ = arm.model(er)
+        h = np.empty((n, 3, 3))
+        for i, pi in enumerate(p):
+            h[:, i, 0] = _s4(pi * mx)[:, 0]
+            h[:, i, 1] = _s4(pi * my)[:, 0]
+            h[:, i, 2] = _s4(pi * mz)[:, 0]
+        u, _, vt = np.linalg.svd(h)
+        d = np.sign(np.linalg.det(u) * np.linalg.det(vt))
+        d = np.where(d == 0.0, 1.0, d)
+        u[:, :, 2] *= d[:, None]
+        rm = u @ vt
+        rr = tuple(rm[:, i, j : j + 1] for i in range(3) for j in range(3))
+        q = _rt_p(rr, p)
+        cost = _s4((mx - q[0]) ** 2 + (my - q[1]) ** 2 + (mz - q[2]) ** 2)
+        better = cost < best_cost
+        best_cost = np.where(better, cost, best_cost)
+        best_er = np.where(better, er, best_er)
+        best_r = np.where(better[:, :, None], rm, best_r)
+    del geom
+    return tuple(best_r[:, i, j : j + 1].copy() for i in range(3) for j in range(3)), best_er  # type: ignore[return-value]
+
+
+def _solve_soa(arm: _Arm, geom: ArmGeometry, p: _Vec, iterations: int) -> tuple[_Rot, FloatArray]:
+    """:func:`solve_fixed` in the component algebra: shoulder-relative ``p``."""
+    r, er = _start(arm, geom, p)
+    for _ in range(iterations):
+        r, er, _, _ = _gn(arm, p, r, er, None)
+    return r, er
+
+
+# --------------------------------------------------------------------------------------------
 # the stateful solver
 
 
@@ -453,7 +742,9 @@ class IKSolver:
 
     def __post_init__(self) -> None:
         self._geom = ArmGeometry.from_anthropometry(self.calibration.anthropometry)
+        self._arm = _Arm(self._geom)
         self._body = np.asarray(self.calibration.body_rotation, dtype=np.float64)
+        self._body_l: list[float] = self._body.reshape(9).tolist()
         self.reset()
 
     def reset(self) -> None:
@@ -485,71 +776,102 @@ class IKSolver:
             if tt.shape[0] != n:
                 raise KinematicsError(f"t must have shape ({n},) s; got {np.shape(t)}")
         # body axes (rotation only; the shoulder is subtracted below)
-        p = np.einsum("ij,nkj->nki", self._body, p_tr)
-        # cut at block boundaries counted from the first frame ever, so that every frame
-        # starts from the same shoulder estimate however the stream was chunked
-        first = (-self.frames_) % BLOCK_FRAMES
-        cuts = [0, *range(first if first else BLOCK_FRAMES, n, BLOCK_FRAMES), n]
-        parts = []
-        for i0, i1 in itertools.pairwise(cuts):
-            if i1 > i0:
-                parts.append(self._solve_block(p[i0:i1], None if tt is None else tt[i0:i1]))
-        return IKResult.concatenate(parts)
-
-    def _solve_block(self, p: FloatArray, t: FloatArray | None) -> IKResult:
-        """Frames ``p`` ``(n, 4, 3)`` (body axes) that lie within one block."""
-        n = p.shape[0]
-        geom = self._geom
-        tracking = self.calibration.tracking
-        if not tracking.enabled:
-            s = np.broadcast_to(self.shoulder_, (n, 3)).copy()
-            r, er = solve_fixed(p - s[:, None, :], geom, INIT_ITERATIONS + FINAL_ITERATIONS)
+        b = self._body_l
+        qx, qy, qz = p_tr[:, :, 0], p_tr[:, :, 1], p_tr[:, :, 2]
+        p: _Vec = (
+            b[0] * qx + b[1] * qy + b[2] * qz,
+            b[3] * qx + b[4] * qy + b[5] * qz,
+            b[6] * qx + b[7] * qy + b[8] * qz,
+        )
+        arm, geom = self._arm, self._geom
+        if not self.calibration.tracking.enabled:
+            sh = np.broadcast_to(self.shoulder_, (n, 3))
         else:
-            # each frame's own shoulder measurement, started from the filtered centre at
-            # the last block boundary (drift within a block is a fraction of a mm; starting
-            # from the calibrated centre instead can be cm off late in a recording and land
-            # in the wrong minimum)
-            s_init = self.block_shoulder_
-            r, er = solve_fixed(p - s_init[None, None, :], geom, iterations=INIT_ITERATIONS)
-            s_meas = np.broadcast_to(s_init, (n, 3)).copy()
-            info: FloatArray | None = None
-            for it in range(TRACK_ITERATIONS):
-                last = it == TRACK_ITERATIONS - 1
-                s_meas, r, er, info = _gn_step_tracked(p, s_meas, r, er, geom, info=last)
-            assert info is not None
-            resid = fit_residual_cm(p - s_meas[:, None, :], r, er, geom)
-            s = self._filter(s_meas, info, resid, t, n)
-            for _ in range(FINAL_ITERATIONS):
-                r, er = _gn_step_fixed(p - s[:, None, :], r, er, geom)
-        resid = fit_residual_cm(p - s[:, None, :], r, er, geom)
+            # the shoulder measurement and filter go block by block: blocks are cut at
+            # boundaries counted from the first frame ever, and each frame's measurement
+            # starts from the filtered centre at the last block boundary (drift within a
+            # block is a fraction of a mm; starting from the calibrated centre instead can
+            # be cm off late in a recording and land in the wrong minimum), so every frame
+            # starts from the same estimate however the stream was chunked
+            first = (-self.frames_) % BLOCK_FRAMES
+            cuts = [0, *range(first if first else BLOCK_FRAMES, n, BLOCK_FRAMES), n]
+            parts = []
+            for i0, i1 in itertools.pairwise(cuts):
+                if i1 > i0:
+                    pb: _Vec = (p[0][i0:i1], p[1][i0:i1], p[2][i0:i1])
+                    parts.append(self._measure_block(pb, None if tt is None else tt[i0:i1]))
+            if len(parts) == 1:
+                sh, r_m, er_m = parts[0]
+            else:
+                sh = np.concatenate([q[0] for q in parts])
+                r_m = tuple(np.concatenate([q[1][j] for q in parts]) for j in range(9))  # type: ignore[assignment]
+                er_m = np.concatenate([q[2] for q in parts])
+        # the angles about the filtered centre: every frame on its own, so all at once
+        sx, sy, sz = sh[:, 0:1], sh[:, 1:2], sh[:, 2:3]
+        rel: _Vec = (p[0] - sx, p[1] - sy, p[2] - sz)
+        if not self.calibration.tracking.enabled:
+            self.frames_ += n
+            r, er = _start(arm, geom, rel)
+            iterations = INIT_ITERATIONS + FINAL_ITERATIONS
+        else:
+            r, er = r_m, er_m
+            iterations = FINAL_ITERATIONS
+        for _ in range(iterations):
+            r, er, _, _ = _gn(arm, rel, r, er, None)
+        resid = _resid(arm, rel, r, er)[:, 0]
+        rm = np.concatenate(r, axis=1).reshape(n, 3, 3)
+        er_f = er[:, 0].copy()
         bad = np.flatnonzero(resid > RETRY_RESIDUAL_CM)
         if bad.size:
             # a wrong minimum (or a glitch): start that frame afresh and keep the better fit
-            pb = p[bad] - s[bad][:, None, :]
-            r2, er2 = solve_fixed(pb, geom, iterations=INIT_ITERATIONS + FINAL_ITERATIONS)
-            resid2 = fit_residual_cm(pb, r2, er2, geom)
+            pr: _Vec = (rel[0][bad], rel[1][bad], rel[2][bad])
+            r2, er2 = _solve_soa(arm, geom, pr, INIT_ITERATIONS + FINAL_ITERATIONS)
+            resid2 = _resid(arm, pr, r2, er2)[:, 0]
             better = resid2 < resid[bad]
             idx = bad[better]
-            r[idx], er[idx], resid[idx] = r2[better], er2[better], resid2[better]
-        angles, self.last_sfe_ = angles_from_rotation(r, er, self.last_sfe_)
+            rm2 = np.concatenate(r2, axis=1).reshape(-1, 3, 3)
+            rm[idx], er_f[idx], resid[idx] = rm2[better], er2[better, 0], resid2[better]
+        angles, self.last_sfe_ = angles_from_rotation(rm, er_f, self.last_sfe_)
+        shoulder_tr = sh @ self._body  # back to the transmitter frame: B^T s
+        return IKResult(angles=angles, shoulder_cm=shoulder_tr, residual_cm=resid)
+
+    def _measure_block(self, p: _Vec, t: FloatArray | None) -> tuple[FloatArray, _Rot, FloatArray]:
+        """Shoulder measurements and filter for frames ``p`` (body axes, ``(n, 4)`` per
+        component) that lie within one block: the filtered centres ``(n, 3)``, and the pose
+        of the measuring fit (the start of the final one)."""
+        n = p[0].shape[0]
+        arm = self._arm
+        b0, b1, b2 = self.block_shoulder_.tolist()
+        r, er = _solve_soa(arm, self._geom, (p[0] - b0, p[1] - b1, p[2] - b2), INIT_ITERATIONS)
+        s_meas: _Vec = (np.full((n, 1), b0), np.full((n, 1), b1), np.full((n, 1), b2))
+        info: tuple[FloatArray, ...] | None = None
+        for it in range(TRACK_ITERATIONS):
+            last = it == TRACK_ITERATIONS - 1
+            r, er, s_new, info = _gn(arm, p, r, er, s_meas, info=last)
+            assert s_new is not None
+            s_meas = s_new
+        assert info is not None
+        resid_m = _resid(arm, (p[0] - s_meas[0], p[1] - s_meas[1], p[2] - s_meas[2]), r, er)
+        s_f = self._filter(s_meas, info, resid_m, t, n)
         self.frames_ += n
         if self.frames_ % BLOCK_FRAMES == 0:
             self.block_shoulder_ = self.shoulder_.copy()
-        shoulder_tr = s @ self._body  # back to the transmitter frame: B^T s
-        return IKResult(angles=angles, shoulder_cm=shoulder_tr, residual_cm=resid)
+        return s_f, r, er
 
     def _filter(
         self,
-        s_meas: FloatArray,
-        info: FloatArray,
+        s_meas: _Vec,
+        info: tuple[FloatArray, ...],
         resid: FloatArray,
         t: FloatArray | None,
         n: int,
     ) -> FloatArray:
         """Causal Kalman filter of the shoulder centre (random walk), frame by frame.
 
-        ``s_meas`` ``(n, 3)`` per-frame centres, ``info`` ``(n, 3, 3)`` their information
-        (per unit noise variance, body axes), ``resid`` ``(n,)`` their fit residual (cm).
+        ``s_meas`` per-frame centres (x, y, z each ``(n, 1)``), ``info`` their information
+        (per unit noise variance, body axes: ``(i00, i01, i02, i11, i12, i22)`` each
+        ``(n, 1)``), ``resid`` ``(n, 1)`` their fit residual (cm). Returns the filtered
+        centres ``(n, 3)``.
         """
         tracking = self.calibration.tracking
         if t is None:
@@ -565,20 +887,34 @@ class IKSolver:
         noise_var = tracking.sensor_noise_cm**2
         # frames that fit badly (slipped band, glitch) say little about the shoulder
         gate = 3.0 * tracking.sensor_noise_cm
-        lam = info * (1.0 / (noise_var * (1.0 + (resid / gate) ** 2)))[:, None, None]
+        w = 1.0 / (noise_var * (1.0 + (resid / gate) ** 2))
+        l00, l01, l02, l11, l12, l22 = (v * w for v in info)
+        zx, zy, zz = s_meas
         # information-weighted measurement lam @ z, computed vectorised
-        lz = np.einsum("nij,nj->ni", lam, s_meas).tolist()
-        lam_l = lam.reshape(n, 9).tolist()
+        lz = np.concatenate(
+            [
+                l00 * zx + l01 * zy + l02 * zz,
+                l01 * zx + l11 * zy + l12 * zz,
+                l02 * zx + l12 * zy + l22 * zz,
+                l00,
+                l01,
+                l02,
+                l11,
+                l12,
+                l22,
+            ],
+            axis=1,
+        ).tolist()
         sx, sy, sz = (float(v) for v in self.shoulder_)
         p = self.variance_
         out = np.empty((n, 3))
         for i in range(n):
             # predict: P + q dt I (isotropic random walk; P kept as a full matrix below)
             a00, a01, a02, a11, a12, a22 = p
-            w = qdt[i]
-            a00 += w
-            a11 += w
-            a22 += w
+            w_ = qdt[i]
+            a00 += w_
+            a11 += w_
+            a22 += w_
             # information form: P' = (P^-1 + L)^-1, s' = P' (P^-1 s + L z)
             c00 = a11 * a22 - a12 * a12
             c01 = a02 * a12 - a01 * a22
@@ -587,16 +923,16 @@ class IKSolver:
             c12 = a01 * a02 - a00 * a12
             c22 = a00 * a11 - a01 * a01
             det = a00 * c00 + a01 * c01 + a02 * c02
-            l_ = lam_l[i]
-            i00 = c00 / det + l_[0]
-            i01 = c01 / det + l_[1]
-            i02 = c02 / det + l_[2]
-            i11 = c11 / det + l_[4]
-            i12 = c12 / det + l_[5]
-            i22 = c22 / det + l_[8]
-            v0 = (c00 * sx + c01 * sy + c02 * sz) / det + lz[i][0]
-            v1 = (c01 * sx + c11 * sy + c12 * sz) / det + lz[i][1]
-            v2 = (c02 * sx + c12 * sy + c22 * sz) / det + lz[i][2]
+            z0, z1, z2, m00, m01, m02, m11, m12, m22 = lz[i]
+            i00 = c00 / det + m00
+            i01 = c01 / det + m01
+            i02 = c02 / det + m02
+            i11 = c11 / det + m11
+            i12 = c12 / det + m12
+            i22 = c22 / det + m22
+            v0 = (c00 * sx + c01 * sy + c02 * sz) / det + z0
+            v1 = (c01 * sx + c11 * sy + c12 * sz) / det + z1
+            v2 = (c02 * sx + c12 * sy + c22 * sz) / det + z2
             d00 = i11 * i22 - i12 * i12
             d01 = i02 * i12 - i01 * i22
             d02 = i01 * i12 - i02 * i11
