@@ -416,6 +416,9 @@ class _Arm:
         self.oy = geom.fore[:, 1].copy()
         self.oz = geom.fore[:, 2].copy()
         self.my = np.array([self.o1[1], *self.oy.tolist()])  # (4,) y does not depend on er
+        self.my_l: list[float] = self.my.tolist()
+        self.my_sum = float(np.sum(self.my))
+        self.xz = list(zip(self.ox.tolist(), self.oz.tolist(), strict=True))
         # the closed-form start (see _initial_pose)
         self.beta0 = float(np.sum(self.upper**2 + np.sum(geom.fore**2, axis=1)))
         a_c, a_s = float(np.sum(self.oz)), float(np.sum(self.ox))
@@ -557,7 +560,7 @@ def _gn(
         s_new = None
     else:
         # the shoulder block is 4 I: eliminate it (rows of H_xs: [M]x and (Gx, 0, Gz))
-        mx_, my_, mz_ = _s4(mx), float(np.sum(my)), _s4(mz)
+        mx_, my_, mz_ = _s4(mx), arm.my_sum, _s4(mz)
         gx_, gz_ = _s4(gx), _s4(gz)
         ex_, ey_, ez_ = _s4(ex), _s4(ey), _s4(ez)
         lf = _chol4(
@@ -675,6 +678,263 @@ def _solve_soa(arm: _Arm, geom: ArmGeometry, p: _Vec, iterations: int) -> tuple[
 
 
 # --------------------------------------------------------------------------------------------
+# one frame (the live case): the same operations as the component algebra above, in the
+# same order, on Python floats (IEEE double like numpy's elementwise loops; math.sin,
+# math.cos and math.sqrt give numpy's values), so the result is bit for bit the same
+
+
+def _model1(arm: _Arm, er: float) -> tuple[list[float], list[float], list[float], list[float]]:
+    c = math.cos(er)
+    s = math.sin(er)
+    mx = [arm.o1[0]]
+    mz = [arm.o1[2]]
+    gx = [0.0]
+    gz = [0.0]
+    for ox, oz in arm.xz:
+        t1 = c * ox + s * oz
+        t2 = c * oz - s * ox
+        mx.append(t1)
+        mz.append(t2 + arm.upper)
+        gx.append(t2)
+        gz.append(-t1)
+    return mx, mz, gx, gz
+
+
+def _chol4_1(
+    a00: float, a01: float, a02: float, a03: float, a11: float,
+    a12: float, a13: float, a22: float, a23: float, a33: float,
+) -> tuple[float, ...]:  # fmt: skip
+    tiny = 1e-300
+    l00 = math.sqrt(max(a00, tiny))
+    l10 = a01 / l00
+    l20 = a02 / l00
+    l30 = a03 / l00
+    l11 = math.sqrt(max(a11 - l10 * l10, tiny))
+    l21 = (a12 - l20 * l10) / l11
+    l31 = (a13 - l30 * l10) / l11
+    l22 = math.sqrt(max(a22 - l20 * l20 - l21 * l21, tiny))
+    l32 = (a23 - l30 * l20 - l31 * l21) / l22
+    l33 = math.sqrt(max(a33 - l30 * l30 - l31 * l31 - l32 * l32, tiny))
+    return l00, l10, l20, l30, l11, l21, l31, l22, l32, l33
+
+
+def _chol4_solve1(
+    lf: tuple[float, ...], b0: float, b1: float, b2: float, b3: float
+) -> tuple[float, float, float, float]:
+    l00, l10, l20, l30, l11, l21, l31, l22, l32, l33 = lf
+    y0 = b0 / l00
+    y1 = (b1 - l10 * y0) / l11
+    y2 = (b2 - l20 * y0 - l21 * y1) / l22
+    y3 = (b3 - l30 * y0 - l31 * y1 - l32 * y2) / l33
+    x3 = y3 / l33
+    x2 = (y2 - l32 * x3) / l22
+    x1 = (y1 - l21 * x2 - l31 * x3) / l11
+    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3) / l00
+    return x0, x1, x2, x3
+
+
+def _rot_exp1(r: tuple[float, ...], wx: float, wy: float, wz: float) -> tuple[float, ...]:
+    th2 = wx * wx + wy * wy + wz * wz
+    th = math.sqrt(th2)
+    if th < 1e-6:
+        a = 1.0 - th2 / 6.0
+        b = 0.5 - th2 / 24.0
+    else:
+        a = math.sin(th) / th
+        b = (1.0 - math.cos(th)) / (th * th)
+    d = 1.0 - b * th2
+    bxy, bxz, byz = b * wx * wy, b * wx * wz, b * wy * wz
+    ax, ay, az = a * wx, a * wy, a * wz
+    e00, e01, e02 = d + b * wx * wx, bxy - az, bxz + ay
+    e10, e11, e12 = bxy + az, d + b * wy * wy, byz - ax
+    e20, e21, e22 = bxz - ay, byz + ax, d + b * wz * wz
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+    return (
+        r00 * e00 + r01 * e10 + r02 * e20,
+        r00 * e01 + r01 * e11 + r02 * e21,
+        r00 * e02 + r01 * e12 + r02 * e22,
+        r10 * e00 + r11 * e10 + r12 * e20,
+        r10 * e01 + r11 * e11 + r12 * e21,
+        r10 * e02 + r11 * e12 + r12 * e22,
+        r20 * e00 + r21 * e10 + r22 * e20,
+        r20 * e01 + r21 * e11 + r22 * e21,
+        r20 * e02 + r21 * e12 + r22 * e22,
+    )
+
+
+def _s4_1(v: list[float]) -> float:
+    return v[0] + v[1] + v[2] + v[3]
+
+
+def _gn1(
+    arm: _Arm,
+    p: tuple[list[float], list[float], list[float]],
+    r: tuple[float, ...],
+    er: float,
+    s: tuple[float, float, float] | None,
+    info: bool = False,
+) -> tuple[tuple[float, ...], float, tuple[float, float, float] | None, tuple[float, ...] | None]:
+    """:func:`_gn` for one frame."""
+    mx, mz, gx, gz = _model1(arm, er)
+    my = arm.my_l
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+    px, py, pz = p
+    if s is not None:
+        px = [v - s[0] for v in px]
+        py = [v - s[1] for v in py]
+        pz = [v - s[2] for v in pz]
+    ex = [mx[k] - (r00 * px[k] + r10 * py[k] + r20 * pz[k]) for k in range(4)]
+    ey = [my[k] - (r01 * px[k] + r11 * py[k] + r21 * pz[k]) for k in range(4)]
+    ez = [mz[k] - (r02 * px[k] + r12 * py[k] + r22 * pz[k]) for k in range(4)]
+    mxx = [v * v for v in mx]
+    myy = [v * v for v in my]
+    mzz = [v * v for v in mz]
+    k4 = range(4)
+    h00 = _s4_1([myy[k] + mzz[k] for k in k4])
+    h11 = _s4_1([mxx[k] + mzz[k] for k in k4])
+    h22 = _s4_1([mxx[k] + myy[k] for k in k4])
+    h01 = -_s4_1([mx[k] * my[k] for k in k4])
+    h02 = -_s4_1([mx[k] * mz[k] for k in k4])
+    h12 = -_s4_1([my[k] * mz[k] for k in k4])
+    h03 = _s4_1([my[k] * gz[k] for k in k4])
+    h13 = _s4_1([mz[k] * gx[k] - mx[k] * gz[k] for k in k4])
+    h23 = -_s4_1([my[k] * gx[k] for k in k4])
+    h33 = _s4_1([gx[k] * gx[k] + gz[k] * gz[k] for k in k4])
+    b0 = _s4_1([my[k] * ez[k] - mz[k] * ey[k] for k in k4])
+    b1 = _s4_1([mz[k] * ex[k] - mx[k] * ez[k] for k in k4])
+    b2 = _s4_1([mx[k] * ey[k] - my[k] * ex[k] for k in k4])
+    b3 = _s4_1([gx[k] * ex[k] + gz[k] * ez[k] for k in k4])
+    out_info: tuple[float, ...] | None = None
+    if s is None:
+        lf = _chol4_1(h00, h01, h02, h03, h11, h12, h13, h22, h23, h33)
+        x0, x1, x2, x3 = _chol4_solve1(lf, -b0, -b1, -b2, -b3)
+        s_new = None
+    else:
+        mx_, my_, mz_ = _s4_1(mx), arm.my_sum, _s4_1(mz)
+        gx_, gz_ = _s4_1(gx), _s4_1(gz)
+        ex_, ey_, ez_ = _s4_1(ex), _s4_1(ey), _s4_1(ez)
+        lf = _chol4_1(
+            h00 - 0.25 * (mz_ * mz_ + my_ * my_),
+            h01 + 0.25 * (my_ * mx_),
+            h02 + 0.25 * (mz_ * mx_),
+            h03 - 0.25 * (my_ * gz_),
+            h11 - 0.25 * (mz_ * mz_ + mx_ * mx_),
+            h12 + 0.25 * (mz_ * my_),
+            h13 - 0.25 * (mz_ * gx_ - mx_ * gz_),
+            h22 - 0.25 * (my_ * my_ + mx_ * mx_),
+            h23 + 0.25 * (my_ * gx_),
+            h33 - 0.25 * (gx_ * gx_ + gz_ * gz_),
+        )
+        x0, x1, x2, x3 = _chol4_solve1(
+            lf,
+            -(b0 - 0.25 * (my_ * ez_ - mz_ * ey_)),
+            -(b1 - 0.25 * (mz_ * ex_ - mx_ * ez_)),
+            -(b2 - 0.25 * (mx_ * ey_ - my_ * ex_)),
+            -(b3 - 0.25 * (gx_ * ex_ + gz_ * ez_)),
+        )
+        dx = -0.25 * (ex_ + mz_ * x1 - my_ * x2 + gx_ * x3)
+        dy = -0.25 * (ey_ - mz_ * x0 + mx_ * x2)
+        dz = -0.25 * (ez_ + my_ * x0 - mx_ * x1 + gz_ * x3)
+        s_new = (
+            s[0] + (r00 * dx + r01 * dy + r02 * dz),
+            s[1] + (r10 * dx + r11 * dy + r12 * dz),
+            s[2] + (r20 * dx + r21 * dy + r22 * dz),
+        )
+        if info:
+            lx = _chol4_1(h00, h01, h02, h03, h11, h12, h13, h22, h23, h33)
+            ya = _chol4_solve1(lx, 0.0, mz_, -my_ + 0.0, gx_)
+            yb = _chol4_solve1(lx, -mz_, 0.0, mx_, 0.0)
+            yc = _chol4_solve1(lx, my_ + 0.0, -mx_, 0.0, gz_)
+            s00 = 4.0 - (mz_ * ya[1] - my_ * ya[2] + gx_ * ya[3])
+            s01 = -(mz_ * yb[1] - my_ * yb[2] + gx_ * yb[3])
+            s02 = -(mz_ * yc[1] - my_ * yc[2] + gx_ * yc[3])
+            s11 = 4.0 - (-mz_ * yb[0] + mx_ * yb[2])
+            s12 = -(-mz_ * yc[0] + mx_ * yc[2])
+            s22 = 4.0 - (my_ * yc[0] - mx_ * yc[1] + gz_ * yc[3])
+            t00 = r00 * s00 + r01 * s01 + r02 * s02
+            t01 = r00 * s01 + r01 * s11 + r02 * s12
+            t02 = r00 * s02 + r01 * s12 + r02 * s22
+            t10 = r10 * s00 + r11 * s01 + r12 * s02
+            t11 = r10 * s01 + r11 * s11 + r12 * s12
+            t12 = r10 * s02 + r11 * s12 + r12 * s22
+            t20 = r20 * s00 + r21 * s01 + r22 * s02
+            t21 = r20 * s01 + r21 * s11 + r22 * s12
+            t22 = r20 * s02 + r21 * s12 + r22 * s22
+            out_info = (
+                t00 * r00 + t01 * r01 + t02 * r02,
+                t00 * r10 + t01 * r11 + t02 * r12,
+                t00 * r20 + t01 * r21 + t02 * r22,
+                t10 * r10 + t11 * r11 + t12 * r12,
+                t10 * r20 + t11 * r21 + t12 * r22,
+                t20 * r20 + t21 * r21 + t22 * r22,
+            )
+    return _rot_exp1(r, x0, x1, x2), er + x3, s_new, out_info
+
+
+def _start1(
+    arm: _Arm, p: tuple[list[float], list[float], list[float]]
+) -> tuple[tuple[float, ...], float]:
+    """:func:`_start` for one frame (numpy's arccos and SVD, as there)."""
+    px, py, pz = p
+    d2 = [px[k] * px[k] + py[k] * py[k] + pz[k] * pz[k] for k in (1, 2, 3)]
+    beta = ((d2[0] + d2[1] + d2[2]) - arm.beta0) / (2.0 * arm.upper)
+    base = float(np.arccos(np.clip(np.array([beta / arm.rho]), -1.0, 1.0))[0])
+    best: tuple[tuple[float, ...], float] | None = None
+    best_cost = math.inf
+    my = arm.my_l
+    hs = []
+    ers = []
+    ms = []
+    for sign in (1.0, -1.0):
+        er = sign * base - arm.phi
+        mx, mz, _, _ = _model1(arm, er)
+        for pi in p:
+            hs.append(_s4_1([pi[k] * mx[k] for k in range(4)]))
+            hs.append(_s4_1([pi[k] * my[k] for k in range(4)]))
+            hs.append(_s4_1([pi[k] * mz[k] for k in range(4)]))
+        ers.append(er)
+        ms.append((mx, mz))
+    # both candidates in one call: each matrix is decomposed on its own
+    u, _, vt = np.linalg.svd(np.array(hs).reshape(2, 3, 3))
+    d = np.sign(np.linalg.det(u) * np.linalg.det(vt))
+    d = np.where(d == 0.0, 1.0, d)
+    u[:, :, 2] *= d[:, None]
+    rms = (u @ vt).reshape(2, 9).tolist()
+    for c in range(2):
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rms[c]
+        mx, mz = ms[c]
+        acc = []
+        for k in range(4):
+            e0 = mx[k] - (r00 * px[k] + r10 * py[k] + r20 * pz[k])
+            e1 = my[k] - (r01 * px[k] + r11 * py[k] + r21 * pz[k])
+            e2 = mz[k] - (r02 * px[k] + r12 * py[k] + r22 * pz[k])
+            acc.append(e0 * e0 + e1 * e1 + e2 * e2)
+        cost = _s4_1(acc)
+        if cost < best_cost:
+            best_cost = cost
+            best = (tuple(rms[c]), ers[c])
+    if best is None:  # not finite: as the array path, keep the first candidate's rotation
+        best = (tuple(rms[0]), ers[0])
+    return best
+
+
+def _resid1(
+    arm: _Arm, p: tuple[list[float], list[float], list[float]], r: tuple[float, ...], er: float
+) -> float:
+    mx, mz, _, _ = _model1(arm, er)
+    my = arm.my_l
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+    px, py, pz = p
+    acc = []
+    for k in range(4):
+        ex = mx[k] - (r00 * px[k] + r10 * py[k] + r20 * pz[k])
+        ey = my[k] - (r01 * px[k] + r11 * py[k] + r21 * pz[k])
+        ez = mz[k] - (r02 * px[k] + r12 * py[k] + r22 * pz[k])
+        acc.append(ex * ex + ey * ey + ez * ez)
+    return math.sqrt(_s4_1(acc) * 0.25)
+
+
+# --------------------------------------------------------------------------------------------
 # the stateful solver
 
 
@@ -775,6 +1035,8 @@ class IKSolver:
             tt = np.asarray(t, dtype=np.float64).reshape(-1)
             if tt.shape[0] != n:
                 raise KinematicsError(f"t must have shape ({n},) s; got {np.shape(t)}")
+        if n == 1 and self.calibration.tracking.enabled:
+            return self._solve_one(p_tr, tt)
         # body axes (rotation only; the shoulder is subtracted below)
         b = self._body_l
         qx, qy, qz = p_tr[:, :, 0], p_tr[:, :, 1], p_tr[:, :, 2]
@@ -834,6 +1096,59 @@ class IKSolver:
         angles, self.last_sfe_ = angles_from_rotation(rm, er_f, self.last_sfe_)
         shoulder_tr = sh @ self._body  # back to the transmitter frame: B^T s
         return IKResult(angles=angles, shoulder_cm=shoulder_tr, residual_cm=resid)
+
+    def _solve_one(self, p_tr: FloatArray, tt: FloatArray | None) -> IKResult:
+        """:meth:`solve` for one frame with shoulder tracking: the same operations on
+        Python floats (bit for bit the same result, a fraction of the cost)."""
+        arm = self._arm
+        b = self._body_l
+        qx, qy, qz = p_tr[0, :, 0].tolist(), p_tr[0, :, 1].tolist(), p_tr[0, :, 2].tolist()
+        k4 = range(4)
+        p = (
+            [b[0] * qx[k] + b[1] * qy[k] + b[2] * qz[k] for k in k4],
+            [b[3] * qx[k] + b[4] * qy[k] + b[5] * qz[k] for k in k4],
+            [b[6] * qx[k] + b[7] * qy[k] + b[8] * qz[k] for k in k4],
+        )
+        # the shoulder measurement (one frame is within one block)
+        b0, b1, b2 = self.block_shoulder_.tolist()
+        rel0 = ([v - b0 for v in p[0]], [v - b1 for v in p[1]], [v - b2 for v in p[2]])
+        r, er = _start1(arm, rel0)
+        for _ in range(INIT_ITERATIONS):
+            r, er, _, _ = _gn1(arm, rel0, r, er, None)
+        s_meas: tuple[float, float, float] = (b0, b1, b2)
+        info: tuple[float, ...] | None = None
+        for it in range(TRACK_ITERATIONS):
+            r, er, s_new, info = _gn1(arm, p, r, er, s_meas, info=it == TRACK_ITERATIONS - 1)
+            assert s_new is not None
+            s_meas = s_new
+        assert info is not None
+        m0, m1, m2 = s_meas
+        resid_m = _resid1(
+            arm, ([v - m0 for v in p[0]], [v - m1 for v in p[1]], [v - m2 for v in p[2]]), r, er
+        )
+        col = [np.array([[v]]) for v in (*s_meas, *info, resid_m)]
+        sh = self._filter((col[0], col[1], col[2]), tuple(col[3:9]), col[9], tt, 1)
+        self.frames_ += 1
+        if self.frames_ % BLOCK_FRAMES == 0:
+            self.block_shoulder_ = self.shoulder_.copy()
+        # the angles about the filtered centre
+        sx, sy, sz = sh[0].tolist()
+        rel = ([v - sx for v in p[0]], [v - sy for v in p[1]], [v - sz for v in p[2]])
+        for _ in range(FINAL_ITERATIONS):
+            r, er, _, _ = _gn1(arm, rel, r, er, None)
+        res = _resid1(arm, rel, r, er)
+        rm = np.array(r).reshape(1, 3, 3)
+        er_f = np.array([er])
+        resid = np.array([res])
+        if res > RETRY_RESIDUAL_CM:
+            pr: _Vec = (np.array([rel[0]]), np.array([rel[1]]), np.array([rel[2]]))
+            r2, er2 = _solve_soa(arm, self._geom, pr, INIT_ITERATIONS + FINAL_ITERATIONS)
+            resid2 = _resid(arm, pr, r2, er2)[:, 0]
+            if resid2[0] < res:
+                rm = np.concatenate(r2, axis=1).reshape(1, 3, 3)
+                er_f, resid = er2[:, 0].copy(), resid2
+        angles, self.last_sfe_ = angles_from_rotation(rm, er_f, self.last_sfe_)
+        return IKResult(angles=angles, shoulder_cm=sh @ self._body, residual_cm=resid)
 
     def _measure_block(self, p: _Vec, t: FloatArray | None) -> tuple[FloatArray, _Rot, FloatArray]:
         """Shoulder measurements and filter for frames ``p`` (body axes, ``(n, 4)`` per
