@@ -367,3 +367,48 @@ def test_unobservable_lengths_follow_the_default_placement() -> None:
     offs = arm.offsets_array()
     assert offs[2, 2] + WRIST_BEYOND_SENSOR3_CM == pytest.approx(arm.forearm_cm)
     assert (offs[3, 2] - arm.forearm_cm) / FINGER_SENSOR_FRACTION == pytest.approx(arm.hand_cm)
+
+
+@pytest.mark.parametrize("with_t", [True, False])
+@pytest.mark.parametrize("tracked", [True, False])
+def test_solver_gives_the_same_bits_whole_in_chunks_and_frame_by_frame(
+    with_t: bool, tracked: bool
+) -> None:
+    """One frame per call takes its own path (plain floats); chunks cut across the shoulder
+    filter's blocks. Both give exactly the whole-stream result, also with a subject turned
+    away from the transmitter's axes, a gap in the times and a glitch frame that is solved
+    afresh."""
+    rng = np.random.default_rng(11)
+    angles = smooth_motion(rng, 6.0)
+    n = angles.shape[0]
+    t = np.arange(n) / 30.0
+    t[100:] += 0.5  # a gap
+    anth = jittered_arm(rng)
+    shoulder = np.array([20.0, 10.0, -15.0]) + np.outer(np.sin(2 * np.pi * t / 5), [2.0, 1.5, 1.0])
+    body = Calibration((0.0, 0.0, 0.0), anth).with_body_yaw(30.0).body_rotation
+    bmat = np.asarray(body)
+    sensors = forward(angles, anth, shoulder=shoulder).sensors + rng.normal(0, 0.1, (n, 4, 3))
+    sensors = sensors @ bmat  # transmitter frame: B^T body
+    sensors[77, 3] += 6.0  # a glitch on the finger sensor
+    tracking = ShoulderTracking(sensor_noise_cm=0.1) if tracked else FIXED
+    s0 = bmat.T @ shoulder[0]
+    calib = Calibration(
+        (float(s0[0]), float(s0[1]), float(s0[2])), anth, body_rotation=body, tracking=tracking
+    )
+    tt = t if with_t else None
+    whole = IKSolver(calib).solve(sensors, tt)
+    if tracked:  # a fixed centre on a swaying shoulder is degrees off (see above)
+        assert np.sqrt(np.mean(wrapped(whole.angles, angles) ** 2)) < 3.0
+    assert whole.residual_cm[77] > 1.0
+    for cuts in ([1] * n, [5, 64, 1, 1, 30, 7, 100, 1]):
+        solver = IKSolver(calib)
+        parts = []
+        i = 0
+        k = 0
+        while i < n:
+            j = min(n, i + cuts[k % len(cuts)])
+            parts.append(solver.solve(sensors[i:j], None if tt is None else tt[i:j]))
+            i, k = j, k + 1
+        assert np.array_equal(np.concatenate([p.angles for p in parts]), whole.angles)
+        assert np.array_equal(np.concatenate([p.shoulder_cm for p in parts]), whole.shoulder_cm)
+        assert np.array_equal(np.concatenate([p.residual_cm for p in parts]), whole.residual_cm)

@@ -774,45 +774,96 @@ def _gn1(
     s: tuple[float, float, float] | None,
     info: bool = False,
 ) -> tuple[tuple[float, ...], float, tuple[float, float, float] | None, tuple[float, ...] | None]:
-    """:func:`_gn` for one frame."""
+    """:func:`_gn` for one frame (written out per sensor: sums in the order of :func:`_s4`)."""
     mx, mz, gx, gz = _model1(arm, er)
-    my = arm.my_l
+    mx0, mx1, mx2, mx3 = mx
+    mz0, mz1, mz2, mz3 = mz
+    gx0, gx1, gx2, gx3 = gx
+    gz0, gz1, gz2, gz3 = gz
+    my0, my1, my2, my3 = arm.my_l
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
     px, py, pz = p
     if s is not None:
-        px = [v - s[0] for v in px]
-        py = [v - s[1] for v in py]
-        pz = [v - s[2] for v in pz]
-    ex = [mx[k] - (r00 * px[k] + r10 * py[k] + r20 * pz[k]) for k in range(4)]
-    ey = [my[k] - (r01 * px[k] + r11 * py[k] + r21 * pz[k]) for k in range(4)]
-    ez = [mz[k] - (r02 * px[k] + r12 * py[k] + r22 * pz[k]) for k in range(4)]
-    mxx = [v * v for v in mx]
-    myy = [v * v for v in my]
-    mzz = [v * v for v in mz]
-    k4 = range(4)
-    h00 = _s4_1([myy[k] + mzz[k] for k in k4])
-    h11 = _s4_1([mxx[k] + mzz[k] for k in k4])
-    h22 = _s4_1([mxx[k] + myy[k] for k in k4])
-    h01 = -_s4_1([mx[k] * my[k] for k in k4])
-    h02 = -_s4_1([mx[k] * mz[k] for k in k4])
-    h12 = -_s4_1([my[k] * mz[k] for k in k4])
-    h03 = _s4_1([my[k] * gz[k] for k in k4])
-    h13 = _s4_1([mz[k] * gx[k] - mx[k] * gz[k] for k in k4])
-    h23 = -_s4_1([my[k] * gx[k] for k in k4])
-    h33 = _s4_1([gx[k] * gx[k] + gz[k] * gz[k] for k in k4])
-    b0 = _s4_1([my[k] * ez[k] - mz[k] * ey[k] for k in k4])
-    b1 = _s4_1([mz[k] * ex[k] - mx[k] * ez[k] for k in k4])
-    b2 = _s4_1([mx[k] * ey[k] - my[k] * ex[k] for k in k4])
-    b3 = _s4_1([gx[k] * ex[k] + gz[k] * ez[k] for k in k4])
+        s0, s1, s2 = s
+        px = [v - s0 for v in px]
+        py = [v - s1 for v in py]
+        pz = [v - s2 for v in pz]
+    px0, px1, px2, px3 = px
+    py0, py1, py2, py3 = py
+    pz0, pz1, pz2, pz3 = pz
+    ex0 = mx0 - (r00 * px0 + r10 * py0 + r20 * pz0)
+    ey0 = my0 - (r01 * px0 + r11 * py0 + r21 * pz0)
+    ez0 = mz0 - (r02 * px0 + r12 * py0 + r22 * pz0)
+    mxx0, myy0, mzz0 = mx0 * mx0, my0 * my0, mz0 * mz0
+    ex1 = mx1 - (r00 * px1 + r10 * py1 + r20 * pz1)
+    ey1 = my1 - (r01 * px1 + r11 * py1 + r21 * pz1)
+    ez1 = mz1 - (r02 * px1 + r12 * py1 + r22 * pz1)
+    mxx1, myy1, mzz1 = mx1 * mx1, my1 * my1, mz1 * mz1
+    ex2 = mx2 - (r00 * px2 + r10 * py2 + r20 * pz2)
+    ey2 = my2 - (r01 * px2 + r11 * py2 + r21 * pz2)
+    ez2 = mz2 - (r02 * px2 + r12 * py2 + r22 * pz2)
+    mxx2, myy2, mzz2 = mx2 * mx2, my2 * my2, mz2 * mz2
+    ex3 = mx3 - (r00 * px3 + r10 * py3 + r20 * pz3)
+    ey3 = my3 - (r01 * px3 + r11 * py3 + r21 * pz3)
+    ez3 = mz3 - (r02 * px3 + r12 * py3 + r22 * pz3)
+    mxx3, myy3, mzz3 = mx3 * mx3, my3 * my3, mz3 * mz3
+    h00 = (myy0 + mzz0) + (myy1 + mzz1) + (myy2 + mzz2) + (myy3 + mzz3)
+    h11 = (mxx0 + mzz0) + (mxx1 + mzz1) + (mxx2 + mzz2) + (mxx3 + mzz3)
+    h22 = (mxx0 + myy0) + (mxx1 + myy1) + (mxx2 + myy2) + (mxx3 + myy3)
+    h01 = -((mx0 * my0) + (mx1 * my1) + (mx2 * my2) + (mx3 * my3))
+    h02 = -((mx0 * mz0) + (mx1 * mz1) + (mx2 * mz2) + (mx3 * mz3))
+    h12 = -((my0 * mz0) + (my1 * mz1) + (my2 * mz2) + (my3 * mz3))
+    h03 = (my0 * gz0) + (my1 * gz1) + (my2 * gz2) + (my3 * gz3)
+    h13 = (
+        (mz0 * gx0 - mx0 * gz0)
+        + (mz1 * gx1 - mx1 * gz1)
+        + (mz2 * gx2 - mx2 * gz2)
+        + (mz3 * gx3 - mx3 * gz3)
+    )
+    h23 = -((my0 * gx0) + (my1 * gx1) + (my2 * gx2) + (my3 * gx3))
+    h33 = (
+        (gx0 * gx0 + gz0 * gz0)
+        + (gx1 * gx1 + gz1 * gz1)
+        + (gx2 * gx2 + gz2 * gz2)
+        + (gx3 * gx3 + gz3 * gz3)
+    )
+    b0 = (
+        (my0 * ez0 - mz0 * ey0)
+        + (my1 * ez1 - mz1 * ey1)
+        + (my2 * ez2 - mz2 * ey2)
+        + (my3 * ez3 - mz3 * ey3)
+    )
+    b1 = (
+        (mz0 * ex0 - mx0 * ez0)
+        + (mz1 * ex1 - mx1 * ez1)
+        + (mz2 * ex2 - mx2 * ez2)
+        + (mz3 * ex3 - mx3 * ez3)
+    )
+    b2 = (
+        (mx0 * ey0 - my0 * ex0)
+        + (mx1 * ey1 - my1 * ex1)
+        + (mx2 * ey2 - my2 * ex2)
+        + (mx3 * ey3 - my3 * ex3)
+    )
+    b3 = (
+        (gx0 * ex0 + gz0 * ez0)
+        + (gx1 * ex1 + gz1 * ez1)
+        + (gx2 * ex2 + gz2 * ez2)
+        + (gx3 * ex3 + gz3 * ez3)
+    )
     out_info: tuple[float, ...] | None = None
     if s is None:
         lf = _chol4_1(h00, h01, h02, h03, h11, h12, h13, h22, h23, h33)
         x0, x1, x2, x3 = _chol4_solve1(lf, -b0, -b1, -b2, -b3)
         s_new = None
     else:
-        mx_, my_, mz_ = _s4_1(mx), arm.my_sum, _s4_1(mz)
-        gx_, gz_ = _s4_1(gx), _s4_1(gz)
-        ex_, ey_, ez_ = _s4_1(ex), _s4_1(ey), _s4_1(ez)
+        mx_, my_, mz_ = (mx0) + (mx1) + (mx2) + (mx3), arm.my_sum, (mz0) + (mz1) + (mz2) + (mz3)
+        gx_, gz_ = (gx0) + (gx1) + (gx2) + (gx3), (gz0) + (gz1) + (gz2) + (gz3)
+        ex_, ey_, ez_ = (
+            (ex0) + (ex1) + (ex2) + (ex3),
+            (ey0) + (ey1) + (ey2) + (ey3),
+            (ez0) + (ez1) + (ez2) + (ez3),
+        )
         lf = _chol4_1(
             h00 - 0.25 * (mz_ * mz_ + my_ * my_),
             h01 + 0.25 * (my_ * mx_),
@@ -1126,13 +1177,12 @@ class IKSolver:
         resid_m = _resid1(
             arm, ([v - m0 for v in p[0]], [v - m1 for v in p[1]], [v - m2 for v in p[2]]), r, er
         )
-        col = [np.array([[v]]) for v in (*s_meas, *info, resid_m)]
-        sh = self._filter((col[0], col[1], col[2]), tuple(col[3:9]), col[9], tt, 1)
+        sx, sy, sz = self._filter1(s_meas, info, resid_m, None if tt is None else float(tt[0]))
         self.frames_ += 1
         if self.frames_ % BLOCK_FRAMES == 0:
             self.block_shoulder_ = self.shoulder_.copy()
         # the angles about the filtered centre
-        sx, sy, sz = sh[0].tolist()
+        sh = np.array([[sx, sy, sz]])
         rel = ([v - sx for v in p[0]], [v - sy for v in p[1]], [v - sz for v in p[2]])
         for _ in range(FINAL_ITERATIONS):
             r, er, _, _ = _gn1(arm, rel, r, er, None)
@@ -1173,6 +1223,74 @@ class IKSolver:
             self.block_shoulder_ = self.shoulder_.copy()
         return s_f, r, er
 
+    def _filter1(
+        self, s_meas: tuple[float, ...], info: tuple[float, ...], resid: float, t: float | None
+    ) -> tuple[float, float, float]:
+        """:meth:`_filter` for one frame, on Python floats (the same operations)."""
+        tracking = self.calibration.tracking
+        tt = self.frames_ / tracking.nominal_rate_hz if t is None else t
+        prev = tt if self.last_t_ is None else self.last_t_
+        dt = tt - prev
+        qdt = tracking.drift_cm_per_sqrt_s**2 * (dt if dt > 0.0 else 0.0)
+        noise_var = tracking.sensor_noise_cm**2
+        gate = 3.0 * tracking.sensor_noise_cm
+        q = resid / gate
+        w = 1.0 / (noise_var * (1.0 + q * q))
+        l00, l01, l02, l11, l12, l22 = (v * w for v in info)
+        zx, zy, zz = s_meas
+        lz = (
+            l00 * zx + l01 * zy + l02 * zz,
+            l01 * zx + l11 * zy + l12 * zz,
+            l02 * zx + l12 * zy + l22 * zz,
+            l00,
+            l01,
+            l02,
+            l11,
+            l12,
+            l22,
+        )
+        sx, sy, sz = self.shoulder_.tolist()
+        p = self.variance_
+        # predict: P + q dt I (isotropic random walk; P kept as a full matrix below)
+        a00, a01, a02, a11, a12, a22 = p
+        w_ = qdt
+        a00 += w_
+        a11 += w_
+        a22 += w_
+        # information form: P' = (P^-1 + L)^-1, s' = P' (P^-1 s + L z)
+        c00 = a11 * a22 - a12 * a12
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        c11 = a00 * a22 - a02 * a02
+        c12 = a01 * a02 - a00 * a12
+        c22 = a00 * a11 - a01 * a01
+        det = a00 * c00 + a01 * c01 + a02 * c02
+        z0, z1, z2, m00, m01, m02, m11, m12, m22 = lz
+        i00 = c00 / det + m00
+        i01 = c01 / det + m01
+        i02 = c02 / det + m02
+        i11 = c11 / det + m11
+        i12 = c12 / det + m12
+        i22 = c22 / det + m22
+        v0 = (c00 * sx + c01 * sy + c02 * sz) / det + z0
+        v1 = (c01 * sx + c11 * sy + c12 * sz) / det + z1
+        v2 = (c02 * sx + c12 * sy + c22 * sz) / det + z2
+        d00 = i11 * i22 - i12 * i12
+        d01 = i02 * i12 - i01 * i22
+        d02 = i01 * i12 - i02 * i11
+        d11 = i00 * i22 - i02 * i02
+        d12 = i01 * i02 - i00 * i12
+        d22 = i00 * i11 - i01 * i01
+        det2 = i00 * d00 + i01 * d01 + i02 * d02
+        p = (d00 / det2, d01 / det2, d02 / det2, d11 / det2, d12 / det2, d22 / det2)
+        sx = p[0] * v0 + p[1] * v1 + p[2] * v2
+        sy = p[1] * v0 + p[3] * v1 + p[4] * v2
+        sz = p[2] * v0 + p[4] * v1 + p[5] * v2
+        self.shoulder_ = np.array([sx, sy, sz])
+        self.variance_ = p
+        self.last_t_ = float(tt)
+        return sx, sy, sz
+
     def _filter(
         self,
         s_meas: _Vec,
@@ -1190,11 +1308,8 @@ class IKSolver:
         """
         tracking = self.calibration.tracking
         if t is None:
-            tt = np.arange(1, n + 1, dtype=np.float64) / tracking.nominal_rate_hz
-            if self.last_t_ is not None:
-                tt += self.last_t_
-            else:
-                tt -= tt[0]
+            # frame k of the stream at k / rate: the same times however it is chunked
+            tt = (self.frames_ + np.arange(n, dtype=np.float64)) / tracking.nominal_rate_hz
         else:
             tt = t
         prev = np.concatenate([[tt[0] if self.last_t_ is None else self.last_t_], tt[:-1]])

@@ -212,6 +212,8 @@ class OnlineIK:
         if not self.align_stations:
             return pos
         n = pos.shape[0]
+        if n == 1 and self._prev_pos is not None and self._prev_st is not None:
+            return self._align_one(float(frames.t[0]), pos, st)
         if self._prev_pos is None or self._prev_st is None:
             prev_pos = np.concatenate([pos[:1], pos[:-1]])
             prev_st = np.concatenate([st[:1], st[:-1]])
@@ -232,6 +234,30 @@ class OnlineIK:
         self._prev_pos = pos[n - 1].copy()
         self._prev_st = st[n - 1].copy()
         return np.asarray(aligned, dtype=np.float64)
+
+    def _align_one(self, target: float, pos: FloatArray, st: FloatArray) -> FloatArray:
+        """:meth:`_align` for one frame after the first, on Python floats (the same
+        operations, so the same result)."""
+        assert self._prev_pos is not None
+        assert self._prev_st is not None
+        cur = pos[0].tolist()
+        cur_st = st[0].tolist()
+        prev = self._prev_pos.tolist()
+        prev_st = self._prev_st.tolist()
+        out = []
+        for k in range(len(cur)):
+            span = cur_st[k] - prev_st[k]
+            if 0.0 < span <= MAX_ALIGN_GAP_S and prev_st[k] <= target <= cur_st[k]:
+                w = (target - prev_st[k]) / span
+                a, b = prev[k], cur[k]
+                out.append(
+                    [a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1]), a[2] + w * (b[2] - a[2])]
+                )
+            else:
+                out.append(cur[k])
+        self._prev_pos = pos[0].copy()
+        self._prev_st = st[0].copy()
+        return np.array([out], dtype=np.float64)
 
     def _solve(self, t: FloatArray, pos: FloatArray) -> IKChunk:
         assert self._solver is not None
