@@ -41,6 +41,7 @@ class InitError(FastrakError):
         self.step = step
         self.sent = sent
         self.received = received
+        self.reason = message
         got = "nothing" if received is None else repr(received[:80])
         super().__init__(f"init step {step!r}: {message} (sent {sent!r}, received {got})")
 

@@ -663,7 +663,7 @@ class Fastrak:
             return status
         last = failures[-1]
         raise InitError(
-            f"the tracker did not initialise after {len(failures)} attempts; last: {last}",
+            f"the tracker did not initialise after {len(failures)} attempts; last: {last.reason}",
             step=last.step,
             sent=last.sent,
             received=last.received,
@@ -1017,7 +1017,7 @@ class AsyncFastrak:
             return status
         last = failures[-1]
         raise InitError(
-            f"the tracker did not initialise after {len(failures)} attempts; last: {last}",
+            f"the tracker did not initialise after {len(failures)} attempts; last: {last.reason}",
             step=last.step,
             sent=last.sent,
             received=last.received,

@@ -4,9 +4,9 @@
   streamprim angles rec.csv -o angles.csv --joints --save-calibration arm.json
   streamprim angles other.csv -o other-angles.csv --calibration arm.json
 
-The output is CSV with the header ``t,sfe,saa,hr,er`` (seconds; degrees, in the order and
+The output is CSV with the header t,sfe,saa,hr,er (seconds; degrees, in the order and
 convention of docs/kinematics.md); with --joints also the shoulder, elbow and wrist
-positions ``shoulder_x,shoulder_y,shoulder_z,elbow_x,...,wrist_z`` in cm, in the body frame
+positions shoulder_x,shoulder_y,shoulder_z,elbow_x,...,wrist_z in cm, in the body frame
 (origin: the shoulder centre found by calibration; the shoulder columns show its drift).
 
 This is exactly what the live service computes (the online path): unless --calibration
