@@ -13,7 +13,10 @@ the segment's normalised time, the method's own input).
   tslearn's DTW 1-nearest-neighbour (``KNeighborsTimeSeriesClassifier(n_neighbors=1,
   metric="dtw")``) and scikit-learn's ``PCA`` + ``KMeans`` used naively per call
   (``kmeans.predict(pca.transform(x))``, clusters labelled the same way). Accuracy, ARI
-  (predicted against true stimulus) and time per classification as ratios to streamprim.
+  (predicted against true stimulus) and time per classification as ratios to streamprim;
+  then accuracy in a harder, data-poor case: one subject's segments train, all the other
+  subjects' test. k is the default model's 100 on the full corpus, scaled with the
+  training set on smaller ones, never below the number of stimuli.
 * ``peers_representation``: reconstruction error (RMS degrees over the 400 resampled values)
   of the held-out segments for the same number of parameters per segment: PCA
   eigenmovements (f coefficients, basis learned on the training split) against ProMP
@@ -25,7 +28,10 @@ the segment's normalised time, the method's own input).
   their segments from held-out segments of the 17 known stimuli (ROC AUC): streamprim's
   distance to the nearest centroid, DTW-1NN's distance to the nearest training segment and
   the naive pipeline's distance to its nearest centroid.
-* ``peers_verdict``: where streamprim is ahead and where it is not, with the numbers.
+* ``peers_verdict``: where streamprim is ahead, level, or not, with the numbers.
+
+Every method runs in one process on one thread (threadpoolctl limits BLAS and OpenMP), so
+the times compare like with like.
 """
 
 from __future__ import annotations
