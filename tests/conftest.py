@@ -74,6 +74,7 @@ class Mosquitto:
             [binary, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
         )
         deadline = time.monotonic() + 10
+        tick = threading.Event()
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 raise RuntimeError(
@@ -84,7 +85,7 @@ class Mosquitto:
                 with socket.create_connection(("127.0.0.1", self.port), timeout=0.2):
                     return
             except OSError:
-                time.sleep(0.02)
+                tick.wait(0.02)
         raise RuntimeError("mosquitto did not start listening within 10 s")
 
     def stop(self) -> None:

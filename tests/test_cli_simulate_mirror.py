@@ -17,9 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-pytest.importorskip("mujoco")
-
 from conftest import Mosquitto
 from test_sim_support import small_model
 

@@ -82,7 +82,8 @@ def test_demo_streams_classifies_prints_and_renders(tmp_path: Path) -> None:
     assert re.search(r"tracking\s+\d+\.\d+ deg RMS", text)
     assert f"segments        {len(rows)} received of {len(rows)} published" in text
     # segments.jsonl: the messages the subscriber received, valid against the schema
-    jsonschema = pytest.importorskip("jsonschema")
+    import jsonschema
+
     schema = json.loads(SCHEMA.read_text())
     lines = (out / "segments.jsonl").read_text().splitlines()
     assert len(lines) == len(rows)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import json
+import os
 import re
 import shlex
 import shutil
@@ -211,6 +212,8 @@ def test_every_dockerfile_command_is_a_real_subcommand() -> None:
 def test_mosquitto_conf_starts_a_broker_that_keeps_retained_messages(tmp_path: Path) -> None:
     """The shipped config, with only its port and data directory moved, runs on Mosquitto 2."""
     if not mosquitto_available():
+        if os.environ.get("STREAMPRIM_REQUIRE_MOSQUITTO"):
+            pytest.fail("mosquitto binary not found but STREAMPRIM_REQUIRE_MOSQUITTO is set")
         pytest.skip("mosquitto binary not on PATH")
     import paho.mqtt.client as paho
 

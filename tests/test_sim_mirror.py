@@ -8,9 +8,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-pytest.importorskip("mujoco")
-
 from test_sim_support import small_model, strokes
 
 from streamprim.errors import ModelError

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 
-mujoco = pytest.importorskip("mujoco")
-
-from streamprim.errors import SimulationError  # noqa: E402
-from streamprim.kinematics.model import JOINT_RANGES_DEG, forward  # noqa: E402
-from streamprim.resources import model_path  # noqa: E402
-from streamprim.sim.humanoid import ARM_JOINTS, Humanoid  # noqa: E402
+from streamprim.errors import SimulationError
+from streamprim.kinematics.model import JOINT_RANGES_DEG, forward
+from streamprim.resources import model_path
+from streamprim.sim.humanoid import ARM_JOINTS, Humanoid
 
 
 @pytest.fixture(scope="module")

@@ -14,18 +14,18 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-mujoco = pytest.importorskip("mujoco")
+import mujoco
 
-from streamprim.errors import SimulationError  # noqa: E402
-from streamprim.sim.humanoid import Humanoid  # noqa: E402
-from streamprim.sim.render import (  # noqa: E402
+from streamprim.errors import SimulationError
+from streamprim.sim.humanoid import Humanoid
+from streamprim.sim.render import (
     FrameWriter,
     HumanoidRenderer,
     output_kind,
     render_qpos,
 )
-from streamprim.sim.simulator import ArmSimulator, Execution  # noqa: E402
-from streamprim.sim.trajectory import DesiredTimeline, TrajectoryPiece  # noqa: E402
+from streamprim.sim.simulator import ArmSimulator, Execution
+from streamprim.sim.trajectory import DesiredTimeline, TrajectoryPiece
 
 pytestmark = pytest.mark.render
 

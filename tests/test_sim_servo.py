@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
-mujoco = pytest.importorskip("mujoco")
-
-from streamprim.errors import ConfigError  # noqa: E402
-from streamprim.sim.humanoid import Humanoid  # noqa: E402
-from streamprim.sim.servo import (  # noqa: E402
+from streamprim.errors import ConfigError
+from streamprim.sim.humanoid import Humanoid
+from streamprim.sim.servo import (
     DEFAULT_GAINS,
     JointGains,
     ServoConfig,
@@ -17,8 +16,8 @@ from streamprim.sim.servo import (  # noqa: E402
     servo_control,
     servo_torque,
 )
-from streamprim.sim.simulator import ArmSimulator  # noqa: E402
-from streamprim.sim.trajectory import DesiredTimeline, TrajectoryPiece  # noqa: E402
+from streamprim.sim.simulator import ArmSimulator
+from streamprim.sim.trajectory import DesiredTimeline, TrajectoryPiece
 
 
 def test_actuator_force_is_equation_13() -> None:

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import pytest
 
-pytest.importorskip("mujoco")
-
 from streamprim.corpus import generate_item
 from streamprim.primitives.model import PrimitiveModel
 from streamprim.primitives.training import input_from_corpus_item, train
