@@ -28,7 +28,6 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from fastrak.capture import DecodedCapture
 
-    from streamprim.recordings import Recording
 
 HELP = "decode a raw capture or byte dump of a FASTRAK into a CSV recording"
 ORDER = 13
@@ -98,83 +97,6 @@ def parse_stations(text: str) -> tuple[int, ...]:
     return out
 
 
-def decoded_to_recording(
-    dec: DecodedCapture, *, keep_flagged: bool = False, source: str | None = None
-) -> tuple[Recording, dict[str, int]]:
-    """The CSV recording of a decoded capture and what was left out (counts).
-
-    Positions become cm; the orientation columns are the first of Euler angles or the
-    quaternion in the output list; flagged records (unless ``keep_flagged``) and the rows
-    of incomplete frames are dropped.
-    """
-    import numpy as np
-
-    from streamprim.errors import RecordingError
-    from streamprim.recordings import Recording, group_stations
-
-    table = dec.table
-    pos = table.get("position")
-    if pos is None:
-        raise RecordingError(
-            "the output list has no position item (2, 52 or 18): nothing to write",
-            path=source,
-        )
-    kind: str | None = None
-    first = None
-    for f in dec.formats.values():
-        for q in f.output_list.quantities:
-            if q in ("euler", "quaternion"):
-                first = q
-                break
-        if first:
-            break
-    ori = None
-    if first is not None:
-        ori = table.get(first)
-        kind = first
-    left: dict[str, int] = {"flagged": 0, "incomplete_frames": 0}
-    keep = np.ones(len(table), bool)
-    flagged = table.error != 32
-    if not keep_flagged:
-        keep &= ~flagged
-        left["flagged"] = int(flagged.sum())
-    if ori is not None:
-        # a station whose own list lacks the orientation cannot be written with it
-        keep &= np.isfinite(ori).all(axis=1)
-    keep &= np.isfinite(pos).all(axis=1)
-    idx = np.flatnonzero(keep)
-    station = table.station[idx]
-    stations = int(max(dec.formats))
-    groups = group_stations(station, stations)
-    rows = np.concatenate(
-        [
-            np.arange(a, b)
-            for a, b, ok in zip(groups.starts, groups.ends, groups.complete, strict=True)
-            if ok
-        ]
-        or [np.zeros(0, np.intp)]
-    ).astype(np.intp)
-    left["incomplete_frames"] = int(len(idx) - len(rows))
-    sel = idx[rows]
-    meta = {
-        "stations": str(stations),
-        "source": source or (dec.capture.path or "<capture>"),
-        "decoded_records": str(len(table)),
-        "rejected_records": str(dec.stats.rejected_total),
-        "converted_from": dec.table.units.value,
-        "time": "read times" if dec.timed else "120 Hz ticks",
-    }
-    rec = Recording(
-        t=table.t[sel].astype(np.float64),
-        station=table.station[sel],
-        xyz=pos[sel] * dec.table.units.to_cm,
-        orientation=None if ori is None else ori[sel],
-        orientation_kind=kind,  # type: ignore[arg-type]
-        metadata=meta,
-    )
-    return rec, left
-
-
 def summary(dec: DecodedCapture, left: dict[str, int], rows: int) -> str:
     """Several lines: what was decoded, rejected (by reason), discarded, left out."""
     from fastrak.codec import REASONS
@@ -209,21 +131,11 @@ def decode_to_csv(
     keep_flagged: bool = False,
 ) -> tuple[DecodedCapture, dict[str, int], int]:
     """Decode ``capture`` and write the CSV ``output``; return (decoded, left out, rows)."""
-    from fastrak.capture import decode_capture
-    from fastrak.errors import FastrakError
-
-    from streamprim.errors import DeviceError, RecordingError
+    from streamprim.captures import read_capture
     from streamprim.recordings import write_recording
 
-    try:
-        dec = decode_capture(Path(capture), **settings)
-    except FastrakError as exc:
-        raise RecordingError(str(exc), path=capture) from exc
-    rec, left = decoded_to_recording(dec, keep_flagged=keep_flagged, source=str(capture))
-    try:
-        write_recording(output, rec)
-    except FastrakError as exc:  # pragma: no cover - write_recording raises RecordingError
-        raise DeviceError(str(exc)) from exc
+    rec, left, dec = read_capture(Path(capture), keep_flagged=keep_flagged, **settings)
+    write_recording(output, rec)
     return dec, left, len(rec)
 
 

@@ -133,16 +133,9 @@ def read_any(path: Path) -> Any:
         raise RecordingError("no such file", path=path)
     if path.suffix.lower() == ".csv":
         return read_recording(path)
-    from fastrak.capture import decode_capture
-    from fastrak.errors import FastrakError
+    from streamprim.captures import read_capture
 
-    from streamprim.cli.decode import decoded_to_recording
-
-    try:
-        dec = decode_capture(path)
-    except FastrakError as exc:
-        raise RecordingError(str(exc), path=path) from exc
-    rec, _ = decoded_to_recording(dec, source=str(path))
+    rec, _, _ = read_capture(path)
     return rec
 
 

@@ -130,18 +130,9 @@ class CaptureSource(RecordingSource):
     """
 
     def __init__(self, path: Path, pacer: Pacer, *, stations: int | None = None) -> None:
-        from fastrak.capture import decode_capture
-        from fastrak.errors import FastrakError
+        from streamprim.captures import read_capture
 
-        from streamprim.cli.decode import decoded_to_recording
-        from streamprim.errors import RecordingError
-
-        settings: dict[str, object] = {}
-        try:
-            dec = decode_capture(path, **settings)  # type: ignore[arg-type]
-        except FastrakError as exc:
-            raise RecordingError(str(exc), path=path) from exc
-        rec, left = decoded_to_recording(dec, source=str(path))
+        rec, left, dec = read_capture(path)
         self.rejected = dec.stats.rejected_total
         if self.rejected or any(left.values()):
             log.warning(
