@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -146,3 +147,95 @@ def test_shared_subscription_consumers_get_every_segment_exactly_once(
     finally:
         for c in consumers:
             c.close()
+
+
+class ListenProcess:
+    """``streamprim listen --share GROUP --json`` as a subprocess, its lines collected."""
+
+    def __init__(self, url: str, group: str, env: dict[str, str]) -> None:
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "streamprim",
+                "listen",
+                "--broker",
+                url,
+                "--share",
+                group,
+                "--json",
+                "--no-status",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        self.lines: list[str] = []
+        self.log: list[str] = []
+        self.subscribed = threading.Event()
+        self._threads = [
+            threading.Thread(target=self._read, args=(self.proc.stdout, self.lines), daemon=True),
+            threading.Thread(target=self._read, args=(self.proc.stderr, self.log), daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
+
+    def _read(self, stream: Any, into: list[str]) -> None:
+        for line in stream:
+            into.append(line)
+            if "subscribed to" in line:
+                self.subscribed.set()
+
+    def stop(self) -> int:
+        self.proc.send_signal(signal.SIGINT)
+        rc = self.proc.wait(timeout=20)
+        for t in self._threads:
+            t.join(5)
+        return rc
+
+
+def test_listen_share_splits_the_segments_between_listeners(
+    mosquitto: Mosquitto, recordings: list[Path]
+) -> None:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env.pop("STREAMPRIM_CONFIG", None)
+    listeners = [ListenProcess(mosquitto.url, "viewers", env) for _ in range(2)]
+    try:
+        for li in listeners:
+            assert li.subscribed.wait(20), "".join(li.log)
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "streamprim",
+                "-q",
+                "replay",
+                *map(str, recordings[:4]),
+                "--tracker",
+                "lab-arm",
+                "--broker",
+                mosquitto.url,
+                "--speed",
+                "max",
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=120,
+        )
+        assert r.returncode == 0, r.stderr
+        published = [d["seq"] for d in map(json.loads, r.stdout.splitlines()) if d]
+        assert len(published) >= 6
+
+        def all_in() -> bool:
+            return sum(len(li.lines) for li in listeners) >= len(published)
+
+        wait_until(all_in, 30, f"{len(published)} segments at the listeners")
+    finally:
+        codes = [li.stop() for li in listeners]
+    assert codes == [0, 0]
+    got = [[json.loads(x)["seq"] for x in li.lines] for li in listeners]
+    assert sorted(got[0] + got[1]) == sorted(published)  # every segment exactly once
+    assert all(g for g in got), f"one listener got everything: {[len(g) for g in got]}"

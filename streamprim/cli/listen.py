@@ -49,6 +49,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--seconds", type=float, default=None, metavar="S", help="exit 0 after S seconds"
     )
     parser.add_argument("--no-status", action="store_true", help="do not print status changes")
+    parser.add_argument(
+        "--share",
+        default=None,
+        metavar="GROUP",
+        help="join the MQTT 5 shared subscription $share/GROUP/...: listeners with the same "
+        "group split the segments between them, each segment reaching one of them",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -67,5 +74,6 @@ def run(args: argparse.Namespace) -> int:
             count=args.count,
             seconds=args.seconds,
             show_status=not args.no_status,
+            share=args.share,
         )
     )

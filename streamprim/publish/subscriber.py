@@ -26,7 +26,7 @@ from collections.abc import AsyncIterator, Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from streamprim.errors import BrokerError, MessageError
+from streamprim.errors import BrokerError, ConfigError, MessageError
 from streamprim.messages import SegmentMessage
 from streamprim.publish.broker import BrokerSettings, describe_connect_error, is_auth_refusal
 from streamprim.publish.topics import Kind, Topic, TopicFilter
@@ -81,6 +81,8 @@ class Subscriber:
 
     ``tracker``: one id or ``"+"`` for all. ``client_id``: None for a throw-away session;
     an id for a durable one. ``backoff_s``/``backoff_max_s``: reconnect delays (s).
+    ``share``: an MQTT 5 shared-subscription group for the segments, so that several
+    subscribers with the same group split the stream between them (each segment reaches one).
     """
 
     def __init__(
@@ -94,9 +96,13 @@ class Subscriber:
         dedup: bool = True,
         backoff_s: float = 0.05,
         backoff_max_s: float = 5.0,
+        share: str | None = None,
     ) -> None:
         self.broker = broker
-        self.filters = [TopicFilter(tracker, k) for k in kinds]
+        if share is not None and broker.protocol != "5":
+            raise ConfigError("shared subscriptions (share group) need MQTT 5, not 3.1.1")
+        # only segments are shared out; every member still sees each tracker's status
+        self.filters = [TopicFilter(tracker, k, share if k == "segment" else None) for k in kinds]
         self.client_id = client_id
         self.session_expiry_s = session_expiry_s
         self.dedup = dedup

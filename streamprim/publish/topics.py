@@ -72,14 +72,25 @@ class TopicFilter:
 
     tracker: str  # a tracker id, or "+"
     kind: Kind
+    share: str | None = None
+    """An MQTT 5 shared-subscription group: the broker hands each message to one member."""
 
     def __post_init__(self) -> None:
         if self.tracker != "+":
             validate_tracker_id(self.tracker)
         _check_kind(self.kind)
+        if self.share is not None:
+            try:
+                validate_tracker_id(self.share)
+            except MessageError:
+                raise MessageError(
+                    f"invalid share group {self.share!r}: expected a non-empty name "
+                    "without '/', '+' or '#'"
+                ) from None
 
     def __str__(self) -> str:
-        return f"{PREFIX}/{self.tracker}/{self.kind}"
+        plain = f"{PREFIX}/{self.tracker}/{self.kind}"
+        return plain if self.share is None else f"$share/{self.share}/{plain}"
 
     @classmethod
     def any(cls, kind: Kind) -> TopicFilter:

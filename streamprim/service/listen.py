@@ -35,13 +35,16 @@ async def listen(
     count: int | None = None,
     seconds: float | None = None,
     show_status: bool = True,
+    share: str | None = None,
     out: IO[str] | None = None,
 ) -> int:
     """Print until SIGINT/SIGTERM, ``count`` segments or ``seconds``; returns 0."""
     out = out if out is not None else sys.stdout
     if tracker != "+":
         validate_tracker_id(tracker)
-    sub = Subscriber(broker, tracker=tracker, kinds=("segment", "status"), client_id=client_id)
+    sub = Subscriber(
+        broker, tracker=tracker, kinds=("segment", "status"), client_id=client_id, share=share
+    )
     stop = asyncio.Event()
     state: dict[str, str] = {}
     n = 0
