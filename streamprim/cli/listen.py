@@ -12,16 +12,12 @@ from __future__ import annotations
 
 import argparse
 
+from streamprim.cli._keys import BROKER_KEYS
+
 HELP = "print classified segments and status changes from MQTT as they arrive"
 ORDER = 62
 
-LISTEN_KEYS = (
-    "broker.url",
-    "broker.username",
-    "broker.password_file",
-    "broker.protocol",
-    "broker.ca_file",
-)
+LISTEN_KEYS = BROKER_KEYS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

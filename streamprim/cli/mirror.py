@@ -31,24 +31,19 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from streamprim.cli._keys import BROKER_KEYS
+
 HELP = "mirror a tracker's segments live on the simulated humanoid (MQTT -> MuJoCo)"
 ORDER = 71
 
-BROKER_KEYS = (
-    "broker.url",
-    "tracker.id",
-    "broker.username",
-    "broker.password_file",
-    "broker.protocol",
-    "broker.ca_file",
-)
+MIRROR_KEYS = (*BROKER_KEYS, "tracker.id")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from streamprim.cli.simulate import add_servo_arguments
     from streamprim.service.commands import add_config_file_flag, add_config_flags
 
-    add_config_flags(p, BROKER_KEYS)
+    add_config_flags(p, MIRROR_KEYS)
     add_config_file_flag(p)
     p.add_argument(
         "--model",
@@ -137,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     any_tracker = args.tracker == "+"
     if any_tracker:
         args.tracker = None
-    cfg = resolve_from_args(args, BROKER_KEYS)
+    cfg = resolve_from_args(args, MIRROR_KEYS)
     tracker = "+" if any_tracker else cfg.trackers[0].id
     model = load_model(args.model) if args.model is not None else None
     candidates = []

@@ -14,23 +14,12 @@ from __future__ import annotations
 
 import argparse
 
+from streamprim.cli._keys import BROKER_KEYS, PUBLISH_KEYS
+
 HELP = "replay CSV recordings or raw captures through the live pipeline (MQTT or stdout)"
 ORDER = 61
 
-REPLAY_KEYS = (
-    "model",
-    "broker.url",
-    "tracker.id",
-    "broker.username",
-    "broker.password_file",
-    "broker.protocol",
-    "broker.ca_file",
-    "publish.queue_size",
-    "publish.spool_dir",
-    "publish.flush_timeout_s",
-    "publish.angles",
-    "tracker.calibration",
-)
+REPLAY_KEYS = ("model", *BROKER_KEYS, "tracker.id", *PUBLISH_KEYS, "tracker.calibration")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

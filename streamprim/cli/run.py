@@ -16,22 +16,17 @@ from __future__ import annotations
 
 import argparse
 
+from streamprim.cli._keys import BROKER_KEYS, PUBLISH_KEYS
+
 HELP = "live daemon: classify a FASTRAK's movement and publish segments over MQTT"
 ORDER = 60
 
 RUN_KEYS = (
     "tracker.port",
     "model",
-    "broker.url",
+    *BROKER_KEYS,
     "tracker.id",
-    "broker.username",
-    "broker.password_file",
-    "broker.protocol",
-    "broker.ca_file",
-    "publish.queue_size",
-    "publish.spool_dir",
-    "publish.flush_timeout_s",
-    "publish.angles",
+    *PUBLISH_KEYS,
     "serial.baud",
     "serial.stations",
     "tracker.calibration",
