@@ -412,3 +412,52 @@ def test_solver_gives_the_same_bits_whole_in_chunks_and_frame_by_frame(
         assert np.array_equal(np.concatenate([p.angles for p in parts]), whole.angles)
         assert np.array_equal(np.concatenate([p.shoulder_cm for p in parts]), whole.shoulder_cm)
         assert np.array_equal(np.concatenate([p.residual_cm for p in parts]), whole.residual_cm)
+
+
+def test_solving_several_trackers_at_once_gives_each_its_own_bits() -> None:
+    """The live daemon solves the frames of all its trackers in one call: each tracker (its
+    own arm, body axes, shoulder, noise; one frame or several per call, sometimes none)
+    gets exactly what solving it alone gives, including a glitch frame solved afresh."""
+    from streamprim.kinematics.inverse import solve_many
+
+    rng = np.random.default_rng(5)
+    streams = []
+    for k in range(4):
+        angles = smooth_motion(rng, 4.0)
+        n = angles.shape[0]
+        anth = jittered_arm(rng)
+        shoulder = np.array([20.0 + k, 10.0, -15.0]) + np.outer(
+            np.sin(2 * np.pi * np.arange(n) / 30.0 / (4 + k)), [2.0, 1.0, 1.5]
+        )
+        body = Calibration((0.0, 0.0, 0.0), anth).with_body_yaw(20.0 * k).body_rotation
+        bmat = np.asarray(body)
+        sensors = forward(angles, anth, shoulder=shoulder).sensors + rng.normal(0, 0.1, (n, 4, 3))
+        sensors = sensors @ bmat
+        sensors[40 + k, 2] += 5.0  # a glitch
+        s0 = bmat.T @ shoulder[0]
+        calib = Calibration(
+            (float(s0[0]), float(s0[1]), float(s0[2])),
+            anth,
+            body_rotation=body,
+            tracking=ShoulderTracking(sensor_noise_cm=0.08 + 0.02 * k),
+        )
+        streams.append((calib, sensors, np.arange(n) / 30.0))
+    alone = [IKSolver(c).solve(s, t) for c, s, t in streams]
+    solvers = [IKSolver(c) for c, _, _ in streams]
+    got: list[list] = [[] for _ in streams]
+    pos = [0] * len(streams)
+    step = 0
+    while any(p < s[1].shape[0] for p, s in zip(pos, streams, strict=True)):
+        work = []
+        for k, (_, sensors, t) in enumerate(streams):
+            size = [1, 1, 3, 0, 1, 17][(step + k) % 6]
+            j = min(sensors.shape[0], pos[k] + size)
+            work.append((solvers[k], sensors[pos[k] : j], t[pos[k] : j]))
+            pos[k] = j
+        for k, res in enumerate(solve_many(work)):
+            got[k].append(res)
+        step += 1
+    for k, ref in enumerate(alone):
+        assert np.array_equal(np.concatenate([r.angles for r in got[k]]), ref.angles)
+        assert np.array_equal(np.concatenate([r.shoulder_cm for r in got[k]]), ref.shoulder_cm)
+        assert np.array_equal(np.concatenate([r.residual_cm for r in got[k]]), ref.residual_cm)

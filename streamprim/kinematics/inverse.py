@@ -42,10 +42,10 @@ and the angles are re-solved about the filtered centre.
 
 from __future__ import annotations
 
-import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -61,24 +61,47 @@ FloatArray = NDArray[np.float64]
 SINGULAR_COS_SAA = 1e-6
 """``cos(saa)`` below which the pose counts as singular (sfe held, hr takes the rest)."""
 
-INIT_ITERATIONS = 2
+INIT_ITERATIONS = 1
 """Gauss-Newton iterations from the closed-form start (angles, shoulder fixed) before the
 shoulder is freed: straight from the start the 7-parameter fit can slide into a wrong
 minimum (measured on the corpus: a few frames with cm residuals); one is enough there."""
+
+TRACK_ITERATIONS = 3
+"""Gauss-Newton iterations of the 7-parameter fit that measures the shoulder centre."""
+
+RETRY_MEASURE_CM = 0.25
+"""A frame whose shoulder-measuring fit is worse than this (RMS, cm; the sensors' noise is
+about 0.1) is measured again from a start that needs no shoulder centre
+(:func:`_forearm_start`), and the better fit is kept. Every measurement starts from the
+calibrated centre, which the shoulder may have drifted a few cm from; in some poses (the arm
+hanging, the elbow near straight) the 7-parameter fit then lands in a wrong minimum
+(measured on the corpus: 0.35 to 1 cm RMS, the centre 3 to 7 cm off)."""
+
+RETRY_TRACK_ITERATIONS = 5
+"""Gauss-Newton iterations of that second measurement (its start is rougher)."""
+
+SHOULDER_GATE_CM = 2.0
+"""A shoulder measurement this far (cm) from the filtered centre at its block's start counts
+half, and much less beyond (weight ``1 / (1 + (d / gate)^4)``): a fit can also land in a wrong
+minimum that fits the sensors well (measured on the corpus: 0.2 cm RMS with the centre 11 cm
+off), and the shoulder does not jump."""
+
+FILTER_BLOCK_FRAMES = 16
+"""Frames the shoulder filter fuses per step (0.53 s at 30 Hz; blocks counted from the first
+frame, whatever the chunking): each frame's estimate is exact given the state at its
+block's start, and only the block-to-block step runs sequentially."""
+
+FINAL_ITERATIONS = 1
+"""Gauss-Newton iterations about the filtered shoulder centre, from the measuring fit's pose
+(the centres differ by a fraction of a mm: one step converges)."""
 
 RETRY_RESIDUAL_CM = 1.0
 """A frame whose final fit is worse than this (RMS, cm) is solved again from a fresh
 closed-form start about the filtered shoulder, and the better fit is kept."""
 
-TRACK_ITERATIONS = 3
-"""Gauss-Newton iterations of the 7-parameter fit that measures the shoulder centre."""
-
-FINAL_ITERATIONS = 2
-"""Gauss-Newton iterations about the filtered shoulder centre (warm-started)."""
-
-BLOCK_FRAMES = 64
-"""Frames of one block: each frame's solve starts from the shoulder estimate at the end of
-the previous block (blocks counted from the first frame, whatever the chunking)."""
+FRESH_ITERATIONS = 4
+"""Gauss-Newton iterations from the closed-form start about a known centre: a retried
+frame, and every frame when shoulder tracking is off."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -314,7 +337,7 @@ def fit_residual_cm(p: FloatArray, r: FloatArray, er: FloatArray, geom: ArmGeome
 def solve_fixed(
     p: FloatArray,
     geom: ArmGeometry,
-    iterations: int = INIT_ITERATIONS,
+    iterations: int = FRESH_ITERATIONS,
 ) -> tuple[FloatArray, FloatArray]:
     """Pose of every frame about a known shoulder: ``p`` ``(n, 4, 3)`` shoulder-relative.
 
@@ -407,7 +430,23 @@ def _s4(a: FloatArray) -> FloatArray:
 
 
 class _Arm:
-    """:class:`ArmGeometry` laid out for the component algebra."""
+    """:class:`ArmGeometry` laid out for the component algebra: floats and ``(3,)``/``(4,)``
+    arrays for one arm; ``(n, 1)``/``(n, k)`` arrays, a row per frame, for several stacked
+    (:meth:`stack`)."""
+
+    upper: Any
+    o1: Any
+    ox: Any
+    oy: Any
+    oz: Any
+    my: Any
+    my_sum: Any
+    beta0: Any
+    rho: Any
+    phi: Any
+    fc: Any
+    phi_w: Any
+    scalar: bool
 
     def __init__(self, geom: ArmGeometry) -> None:
         self.upper = float(geom.upper)
@@ -424,6 +463,51 @@ class _Arm:
         a_c, a_s = float(np.sum(self.oz)), float(np.sum(self.ox))
         self.rho = math.hypot(a_c, a_s)
         self.phi = math.atan2(a_s, a_c)
+        # the forearm start (see _forearm_start)
+        self.fc = tuple(float(v) for v in np.mean(geom.fore, axis=0))
+        self.phi_w = math.atan2(self.o1[0], self.o1[2] - self.upper)
+        self.scalar = True
+
+    @classmethod
+    def stack(cls, arms: Sequence[_Arm], counts: Sequence[int]) -> _Arm:
+        """Several arms as one, row by row: ``counts[i]`` rows of ``arms[i]``. Every
+        attribute the vectorised algebra reads becomes a per-row array, so each row is
+        computed exactly as with its own arm."""
+        out = cls.__new__(cls)
+        reps = np.asarray(counts)
+
+        def col(vals: list[float]) -> FloatArray:
+            return np.repeat(np.asarray(vals, dtype=np.float64), reps)[:, None]
+
+        def mat(vals: list[FloatArray]) -> FloatArray:
+            return np.repeat(np.stack(vals), reps, axis=0)
+
+        out.upper = col([a.upper for a in arms])
+        out.o1 = [col([a.o1[j] for a in arms]) for j in range(3)]
+        out.ox = mat([a.ox for a in arms])
+        out.oy = mat([a.oy for a in arms])
+        out.oz = mat([a.oz for a in arms])
+        out.my = mat([a.my for a in arms])
+        out.my_sum = col([a.my_sum for a in arms])
+        out.beta0 = col([a.beta0 for a in arms])
+        out.rho = col([a.rho for a in arms])
+        out.phi = col([a.phi for a in arms])
+        out.fc = tuple(col([a.fc[j] for a in arms]) for j in range(3))
+        out.phi_w = col([a.phi_w for a in arms])
+        out.scalar = False
+        return out
+
+    def rows(self, idx: NDArray[np.intp]) -> _Arm:
+        """This arm for the rows ``idx`` of a batch (itself when it is one arm)."""
+        if self.scalar:
+            return self
+        out = _Arm.__new__(_Arm)
+        for name in ("upper", "ox", "oy", "oz", "my", "my_sum", "beta0", "rho", "phi", "phi_w"):
+            setattr(out, name, getattr(self, name)[idx])
+        out.o1 = [v[idx] for v in self.o1]
+        out.fc = tuple(v[idx] for v in self.fc)
+        out.scalar = False
+        return out
 
     def model(self, er: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Sensors in the upper-arm frame for ``er`` ``(n, 1)`` rad: ``mx``, ``mz`` ``(n, 4)``
@@ -437,8 +521,8 @@ class _Arm:
         mz = np.empty((n, 4))
         gx = np.zeros((n, 4))
         gz = np.zeros((n, 4))
-        mx[:, 0] = self.o1[0]
-        mz[:, 0] = self.o1[2]
+        mx[:, 0:1] = self.o1[0]
+        mz[:, 0:1] = self.o1[2]
         mx[:, 1:] = t1
         mz[:, 1:] = t2 + self.upper
         gx[:, 1:] = t2
@@ -634,44 +718,74 @@ def _resid(arm: _Arm, p: _Vec, r: _Rot, er: FloatArray) -> FloatArray:
     return np.asarray(np.sqrt(_s4(ex * ex + ey * ey + ez * ez) * 0.25))
 
 
-def _start(arm: _Arm, geom: ArmGeometry, p: _Vec) -> tuple[_Rot, FloatArray]:
-    """Closed-form start (see :func:`_initial_pose`) from shoulder-relative sensors."""
+def _triad(
+    a: tuple[Any, Any, Any], b: tuple[Any, Any, Any], sqrt: Any
+) -> tuple[tuple[Any, ...], ...]:
+    """Orthonormal frame ``(e1, e2, e3)`` from a primary vector ``a`` (``e1`` along it) and a
+    secondary ``b`` (``e2`` along ``a x b``); floats (``sqrt=math.sqrt``) or arrays alike."""
+    ax, ay, az = a
+    bx, by, bz = b
+    na = sqrt(ax * ax + ay * ay + az * az)
+    e1 = (ax / na, ay / na, az / na)
+    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    nc = sqrt(cx * cx + cy * cy + cz * cz)
+    e2 = (cx / nc, cy / nc, cz / nc)
+    e3 = (
+        e1[1] * e2[2] - e1[2] * e2[1],
+        e1[2] * e2[0] - e1[0] * e2[2],
+        e1[0] * e2[1] - e1[1] * e2[0],
+    )
+    return e1, e2, e3
+
+
+def _triad_rotation(
+    em: tuple[tuple[Any, ...], ...], ep: tuple[tuple[Any, ...], ...]
+) -> tuple[Any, ...]:
+    """``R = sum_k ep_k em_k^T``: takes the model frame onto the measured one (row-major)."""
+    return tuple(
+        ep[0][i] * em[0][j] + ep[1][i] * em[1][j] + ep[2][i] * em[2][j]
+        for i in range(3)
+        for j in range(3)
+    )
+
+
+def _start(arm: _Arm, p: _Vec) -> tuple[_Rot, FloatArray]:
+    """Closed-form start from shoulder-relative sensors ``p``: ``er`` from the forearm
+    sensors' distances to the shoulder (two candidates ``±``, see :func:`_initial_pose`);
+    for each, the rotation that aligns the model's and the measured sensors by their sum (the
+    arm's direction) and sensor 1 (TRIAD, a few array operations where a Kabsch SVD per frame
+    costs microseconds; Gauss-Newton refines it); the candidate that fits better wins."""
     px, py, pz = p
-    n = px.shape[0]
     d2 = px[:, 1:] ** 2 + py[:, 1:] ** 2 + pz[:, 1:] ** 2
     beta = ((d2[:, 0:1] + d2[:, 1:2] + d2[:, 2:3]) - arm.beta0) / (2.0 * arm.upper)
     base = np.arccos(np.clip(beta / arm.rho, -1.0, 1.0))
-    best_r = np.empty((n, 3, 3))
-    best_er = np.empty((n, 1))
-    best_cost = np.full((n, 1), np.inf)
     my = arm.my
+    ep = _triad((_s4(px), _s4(py), _s4(pz)), (px[:, 0:1], py[:, 0:1], pz[:, 0:1]), np.sqrt)
+    best: tuple[FloatArray, ...] | None = None
+    best_cost: FloatArray | None = None
     for sign in (1.0, -1.0):
         er = sign * base - arm.phi
         mx, mz, _, _ = arm.model(er)
-        h = np.empty((n, 3, 3))
-        for i, pi in enumerate(p):
-            h[:, i, 0] = _s4(pi * mx)[:, 0]
-            h[:, i, 1] = _s4(pi * my)[:, 0]
-            h[:, i, 2] = _s4(pi * mz)[:, 0]
-        u, _, vt = np.linalg.svd(h)
-        d = np.sign(np.linalg.det(u) * np.linalg.det(vt))
-        d = np.where(d == 0.0, 1.0, d)
-        u[:, :, 2] *= d[:, None]
-        rm = u @ vt
-        rr = tuple(rm[:, i, j : j + 1] for i in range(3) for j in range(3))
+        em = _triad((_s4(mx), arm.my_sum, _s4(mz)), (arm.o1[0], arm.o1[1], arm.o1[2]), np.sqrt)
+        rr = _triad_rotation(em, ep)
         q = _rt_p(rr, p)
         cost = _s4((mx - q[0]) ** 2 + (my - q[1]) ** 2 + (mz - q[2]) ** 2)
-        better = cost < best_cost
-        best_cost = np.where(better, cost, best_cost)
-        best_er = np.where(better, er, best_er)
-        best_r = np.where(better[:, :, None], rm, best_r)
-    del geom
-    return tuple(best_r[:, i, j : j + 1].copy() for i in range(3) for j in range(3)), best_er  # type: ignore[return-value]
+        cand = (*rr, er)
+        if best is None or best_cost is None:
+            best, best_cost = cand, cost
+        else:
+            better = cost < best_cost  # NaN never wins: the first candidate stays
+            best = tuple(np.where(better, c, b_) for c, b_ in zip(cand, best, strict=True))
+            best_cost = np.where(better, cost, best_cost)
+    assert best is not None
+    n = px.shape[0]
+    out = tuple(np.broadcast_to(v, (n, 1)).copy() for v in best)
+    return out[:9], out[9]  # type: ignore[return-value]
 
 
 def _solve_soa(arm: _Arm, geom: ArmGeometry, p: _Vec, iterations: int) -> tuple[_Rot, FloatArray]:
     """:func:`solve_fixed` in the component algebra: shoulder-relative ``p``."""
-    r, er = _start(arm, geom, p)
+    r, er = _start(arm, p)
     for _ in range(iterations):
         r, er, _, _ = _gn(arm, p, r, er, None)
     return r, er
@@ -925,35 +1039,23 @@ def _gn1(
 def _start1(
     arm: _Arm, p: tuple[list[float], list[float], list[float]]
 ) -> tuple[tuple[float, ...], float]:
-    """:func:`_start` for one frame (numpy's arccos and SVD, as there)."""
+    """:func:`_start` for one frame (numpy's arccos, as there)."""
     px, py, pz = p
     d2 = [px[k] * px[k] + py[k] * py[k] + pz[k] * pz[k] for k in (1, 2, 3)]
     beta = ((d2[0] + d2[1] + d2[2]) - arm.beta0) / (2.0 * arm.upper)
     base = float(np.arccos(np.clip(np.array([beta / arm.rho]), -1.0, 1.0))[0])
-    best: tuple[tuple[float, ...], float] | None = None
-    best_cost = math.inf
     my = arm.my_l
-    hs = []
-    ers = []
-    ms = []
+    ep = _triad((_s4_1(px), _s4_1(py), _s4_1(pz)), (px[0], py[0], pz[0]), math.sqrt)
+    best: tuple[tuple[float, ...], float] | None = None
+    best_cost = math.nan
     for sign in (1.0, -1.0):
         er = sign * base - arm.phi
         mx, mz, _, _ = _model1(arm, er)
-        for pi in p:
-            hs.append(_s4_1([pi[k] * mx[k] for k in range(4)]))
-            hs.append(_s4_1([pi[k] * my[k] for k in range(4)]))
-            hs.append(_s4_1([pi[k] * mz[k] for k in range(4)]))
-        ers.append(er)
-        ms.append((mx, mz))
-    # both candidates in one call: each matrix is decomposed on its own
-    u, _, vt = np.linalg.svd(np.array(hs).reshape(2, 3, 3))
-    d = np.sign(np.linalg.det(u) * np.linalg.det(vt))
-    d = np.where(d == 0.0, 1.0, d)
-    u[:, :, 2] *= d[:, None]
-    rms = (u @ vt).reshape(2, 9).tolist()
-    for c in range(2):
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rms[c]
-        mx, mz = ms[c]
+        em = _triad(
+            (_s4_1(mx), arm.my_sum, _s4_1(mz)), (arm.o1[0], arm.o1[1], arm.o1[2]), math.sqrt
+        )
+        rr = _triad_rotation(em, ep)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rr
         acc = []
         for k in range(4):
             e0 = mx[k] - (r00 * px[k] + r10 * py[k] + r20 * pz[k])
@@ -961,11 +1063,9 @@ def _start1(
             e2 = mz[k] - (r02 * px[k] + r12 * py[k] + r22 * pz[k])
             acc.append(e0 * e0 + e1 * e1 + e2 * e2)
         cost = _s4_1(acc)
-        if cost < best_cost:
-            best_cost = cost
-            best = (tuple(rms[c]), ers[c])
-    if best is None:  # not finite: as the array path, keep the first candidate's rotation
-        best = (tuple(rms[0]), ers[0])
+        if best is None or cost < best_cost:
+            best, best_cost = (tuple(rr), er), cost
+    assert best is not None
     return best
 
 
@@ -987,6 +1087,165 @@ def _resid1(
 
 # --------------------------------------------------------------------------------------------
 # the stateful solver
+
+
+def _inv3(
+    a00: Any, a01: Any, a02: Any, a11: Any, a12: Any, a22: Any
+) -> tuple[Any, Any, Any, Any, Any, Any]:
+    """Inverse of symmetric 3x3 matrices (upper triangle), floats or arrays alike: the same
+    operations in the same order either way (the filter's scalar and vector paths agree)."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    return c00 / det, c01 / det, c02 / det, c11 / det, c12 / det, c22 / det
+
+
+def _kalman(
+    p: tuple[Any, ...], s: tuple[Any, ...], qdt: Any, acc: tuple[Any, ...]
+) -> tuple[tuple[Any, ...], tuple[Any, Any, Any]]:
+    """One filter posterior, floats or arrays alike: prior ``p`` (covariance, upper
+    triangle) and ``s`` (centre) at the block start, random-walk growth ``qdt`` (cm^2) since
+    then, and ``acc`` the block's information so far: ``sum L`` (6) then ``sum L z`` (3).
+    Returns the posterior covariance and centre."""
+    ia = _inv3(p[0] + qdt, p[1], p[2], p[3] + qdt, p[4], p[5] + qdt)
+    pn = _inv3(
+        ia[0] + acc[0],
+        ia[1] + acc[1],
+        ia[2] + acc[2],
+        ia[3] + acc[3],
+        ia[4] + acc[4],
+        ia[5] + acc[5],
+    )
+    s0, s1, s2 = s
+    v0 = ia[0] * s0 + ia[1] * s1 + ia[2] * s2 + acc[6]
+    v1 = ia[1] * s0 + ia[3] * s1 + ia[4] * s2 + acc[7]
+    v2 = ia[2] * s0 + ia[4] * s1 + ia[5] * s2 + acc[8]
+    return pn, (
+        pn[0] * v0 + pn[1] * v1 + pn[2] * v2,
+        pn[1] * v0 + pn[3] * v1 + pn[4] * v2,
+        pn[2] * v0 + pn[4] * v1 + pn[5] * v2,
+    )
+
+
+def _forearm_start(arm: _Arm, p: _Vec) -> tuple[_Rot, FloatArray, _Vec]:
+    """A start that needs no shoulder centre: the forearm's rigid fit (Kabsch, about the
+    centroid of sensors 2-4) gives the forearm frame and the elbow; sensor 1, turned about
+    the elbow's hinge, gives ``er``; the upper arm then ends at the shoulder. ``p`` in body
+    axes; returns ``(R, er, shoulder)``."""
+    px, py, pz = p
+    n = px.shape[0]
+    third = 1.0 / 3.0
+    pcx = (px[:, 1:2] + px[:, 2:3] + px[:, 3:4]) * third
+    pcy = (py[:, 1:2] + py[:, 2:3] + py[:, 3:4]) * third
+    pcz = (pz[:, 1:2] + pz[:, 2:3] + pz[:, 3:4]) * third
+    ocx, ocy, ocz = arm.fc
+    dp = (px[:, 1:] - pcx, py[:, 1:] - pcy, pz[:, 1:] - pcz)
+    do = (arm.ox - ocx, arm.oy - ocy, arm.oz - ocz)
+    h = np.empty((n, 3, 3))
+    for i in range(3):
+        for j in range(3):
+            d = dp[i] * do[j]
+            h[:, i, j] = d[:, 0] + d[:, 1] + d[:, 2]
+    u, _, vt = np.linalg.svd(h)
+    sg = np.sign(np.linalg.det(u) * np.linalg.det(vt))
+    u[:, :, 2] *= np.where(sg == 0.0, 1.0, sg)[:, None]
+    rf = u @ vt
+    f = [rf[:, i, j : j + 1] for i in range(3) for j in range(3)]
+    ex = pcx - (f[0] * ocx + f[1] * ocy + f[2] * ocz)
+    ey = pcy - (f[3] * ocx + f[4] * ocy + f[5] * ocz)
+    ez = pcz - (f[6] * ocx + f[7] * ocy + f[8] * ocz)
+    # sensor 1 seen from the elbow, in the forearm frame: Ry(-er) (o1 - L z)
+    qx, qy, qz = px[:, 0:1] - ex, py[:, 0:1] - ey, pz[:, 0:1] - ez
+    vx = f[0] * qx + f[3] * qy + f[6] * qz
+    vz = f[2] * qx + f[5] * qy + f[8] * qz
+    er = arm.phi_w - np.arctan2(vx, vz)
+    c, s = np.cos(er), -np.sin(er)
+    # R = R_f Ry(-er)
+    r = (
+        f[0] * c - f[2] * s, f[1], f[0] * s + f[2] * c,
+        f[3] * c - f[5] * s, f[4], f[3] * s + f[5] * c,
+        f[6] * c - f[8] * s, f[7], f[6] * s + f[8] * c,
+    )  # fmt: skip
+    sh = (ex - r[2] * arm.upper, ey - r[5] * arm.upper, ez - r[8] * arm.upper)
+    return r, er, sh
+
+
+def _measure(
+    arm: _Arm, p: _Vec, s0: _Vec
+) -> tuple[_Rot, FloatArray, _Vec, tuple[FloatArray, ...], FloatArray]:
+    """The shoulder measurement of every frame on its own: the 7-parameter fit (rotation,
+    er, centre) from the closed-form start about ``s0`` (the calibrated centre, per frame
+    ``(n, 1)``); frames that fit worse than :data:`RETRY_MEASURE_CM` are measured again from
+    :func:`_forearm_start` and keep the better fit. Returns the pose, the centre, its
+    information (see :func:`_gn`) and the fit residual ``(n, 1)`` cm."""
+    rel0: _Vec = (p[0] - s0[0], p[1] - s0[1], p[2] - s0[2])
+    r, er = _start(arm, rel0)
+    for _ in range(INIT_ITERATIONS):
+        r, er, _, _ = _gn(arm, rel0, r, er, None)
+    s = s0
+    info: tuple[FloatArray, ...] | None = None
+    for it in range(TRACK_ITERATIONS):
+        r, er, s_new, info = _gn(arm, p, r, er, s, info=it == TRACK_ITERATIONS - 1)
+        assert s_new is not None
+        s = s_new
+    assert info is not None
+    resid = _resid(arm, (p[0] - s[0], p[1] - s[1], p[2] - s[2]), r, er)
+    bad = np.flatnonzero(resid[:, 0] > RETRY_MEASURE_CM)
+    if bad.size:
+        pb: _Vec = (p[0][bad], p[1][bad], p[2][bad])
+        r2, er2, s2, info2, res2 = _retry_measure(arm.rows(bad), pb)
+        keep = (res2 < resid[bad])[:, 0]  # NaN never wins
+        rows = bad[keep]
+        if rows.size:
+            r = tuple(_put(x, rows, y[keep]) for x, y in zip(r, r2, strict=True))  # type: ignore[assignment]
+            er = _put(er, rows, er2[keep])
+            s = tuple(_put(x, rows, y[keep]) for x, y in zip(s, s2, strict=True))  # type: ignore[assignment]
+            info = tuple(_put(x, rows, y[keep]) for x, y in zip(info, info2, strict=True))
+            resid = _put(resid, rows, res2[keep])
+    return r, er, s, info, resid
+
+
+def _put(a: FloatArray, rows: NDArray[np.intp], v: FloatArray) -> FloatArray:
+    """``a`` with ``a[rows] = v`` (a copy: the inputs may be shared views)."""
+    out = np.array(a, copy=True)
+    out[rows] = v
+    return out
+
+
+def _retry_measure(
+    arm: _Arm, p: _Vec
+) -> tuple[_Rot, FloatArray, _Vec, tuple[FloatArray, ...], FloatArray]:
+    """The measurement again from :func:`_forearm_start` (frames ``p`` that fit badly)."""
+    r, er, s = _forearm_start(arm, p)
+    info: tuple[FloatArray, ...] | None = None
+    for it in range(RETRY_TRACK_ITERATIONS):
+        r, er, s_new, info = _gn(arm, p, r, er, s, info=it == RETRY_TRACK_ITERATIONS - 1)
+        assert s_new is not None
+        s = s_new
+    assert info is not None
+    return r, er, s, info, _resid(arm, (p[0] - s[0], p[1] - s[1], p[2] - s[2]), r, er)
+
+
+def _weighted(
+    s_meas: tuple[Any, Any, Any], info: tuple[Any, ...], resid: Any, noise_var: Any, gate: Any
+) -> tuple[Any, ...]:
+    """A frame's shoulder information ``L`` (6) and ``L z`` (3), floats or arrays alike
+    (``noise_var`` the sensors' noise variance, ``gate`` three times their sd): frames that
+    fit badly (slipped band, glitch) say little about the shoulder."""
+    q = resid / gate
+    w = 1.0 / (noise_var * (1.0 + q * q))
+    l00, l01, l02, l11, l12, l22 = (v * w for v in info)
+    zx, zy, zz = s_meas
+    return (
+        l00, l01, l02, l11, l12, l22,
+        l00 * zx + l01 * zy + l02 * zz,
+        l01 * zx + l11 * zy + l12 * zz,
+        l02 * zx + l12 * zy + l22 * zz,
+    )  # fmt: skip
 
 
 @dataclass
@@ -1037,36 +1296,42 @@ class IKSolver:
     """Inverse kinematics for a stream of frames, with explicit state.
 
     ``calibration`` fixes the arm, the shoulder centre at the start and the body axes. State:
-    the shoulder filter (centre ``shoulder_`` in body axes, covariance ``variance_`` cm^2 as
-    the upper triangle ``(xx, xy, xz, yy, yz, zz)``, time
-    ``last_t_`` of the last frame) and the last sfe (for singular poses). Feeding frames whole,
-    in chunks or one at a time gives identical results.
+    the shoulder filter at the start of the current block (``block_variance_`` cm^2 as the
+    upper triangle ``(xx, xy, xz, yy, yz, zz)``, ``block_shoulder_`` in body axes,
+    ``block_t_``), the information gathered since (``block_sum_``), the frame count, the
+    last filtered centre ``shoulder_`` and the last sfe (for singular poses). Feeding frames
+    whole, in chunks or one at a time gives identical results; so does solving several
+    solvers' frames in one call (:func:`solve_many`).
     """
 
     calibration: Calibration
     shoulder_: FloatArray = field(init=False, repr=False)
-    variance_: tuple[float, float, float, float, float, float] = field(init=False, repr=False)
-    last_t_: float | None = field(init=False, repr=False)
+    block_variance_: tuple[float, ...] = field(init=False, repr=False)
+    block_shoulder_: tuple[float, float, float] = field(init=False, repr=False)
+    block_t_: float | None = field(init=False, repr=False)
+    block_sum_: tuple[float, ...] = field(init=False, repr=False)
     last_sfe_: float | None = field(init=False, repr=False)
     frames_: int = field(init=False, repr=False)
-    block_shoulder_: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._geom = ArmGeometry.from_anthropometry(self.calibration.anthropometry)
         self._arm = _Arm(self._geom)
         self._body = np.asarray(self.calibration.body_rotation, dtype=np.float64)
         self._body_l: list[float] = self._body.reshape(9).tolist()
+        s0 = (self._body @ np.asarray(self.calibration.shoulder_cm, dtype=np.float64)).tolist()
+        self._s0: tuple[float, float, float] = (s0[0], s0[1], s0[2])
         self.reset()
 
     def reset(self) -> None:
         """Back to the state right after construction."""
-        self.shoulder_ = self._body @ np.asarray(self.calibration.shoulder_cm, dtype=np.float64)
+        self.shoulder_ = np.array(self._s0)
         v0 = float(self.calibration.tracking.initial_sd_cm) ** 2
-        self.variance_ = (v0, 0.0, 0.0, v0, 0.0, v0)
-        self.last_t_ = None
+        self.block_variance_ = (v0, 0.0, 0.0, v0, 0.0, v0)
+        self.block_shoulder_ = self._s0
+        self.block_t_ = None
+        self.block_sum_ = (0.0,) * 9
         self.last_sfe_ = None
         self.frames_ = 0
-        self.block_shoulder_ = self.shoulder_.copy()
 
     def clone(self) -> IKSolver:
         """A fresh solver with the same calibration (state reset)."""
@@ -1077,80 +1342,118 @@ class IKSolver:
 
         Without ``t`` frames are taken ``1 / calibration.tracking.nominal_rate_hz`` apart.
         """
-        p_tr = _check_sensors(sensors_cm)
-        n = p_tr.shape[0]
-        if n == 0:
-            return IKResult.empty()
-        tt: FloatArray | None = None
-        if t is not None:
-            tt = np.asarray(t, dtype=np.float64).reshape(-1)
-            if tt.shape[0] != n:
-                raise KinematicsError(f"t must have shape ({n},) s; got {np.shape(t)}")
-        if n == 1 and self.calibration.tracking.enabled:
-            return self._solve_one(p_tr, tt)
-        # body axes (rotation only; the shoulder is subtracted below)
+        return solve_many([(self, sensors_cm, t)])[0]
+
+    # -- internals ---------------------------------------------------------------------------
+
+    def _body_axes(self, p_tr: FloatArray) -> _Vec:
         b = self._body_l
         qx, qy, qz = p_tr[:, :, 0], p_tr[:, :, 1], p_tr[:, :, 2]
-        p: _Vec = (
+        return (
             b[0] * qx + b[1] * qy + b[2] * qz,
             b[3] * qx + b[4] * qy + b[5] * qz,
             b[6] * qx + b[7] * qy + b[8] * qz,
         )
-        arm, geom = self._arm, self._geom
-        if not self.calibration.tracking.enabled:
-            sh = np.broadcast_to(self.shoulder_, (n, 3))
+
+    def _times(self, tt: FloatArray | None, n: int) -> FloatArray:
+        if tt is None:
+            # frame k of the stream at k / rate: the same times however it is chunked
+            rate = self.calibration.tracking.nominal_rate_hz
+            return (self.frames_ + np.arange(n, dtype=np.float64)) / rate
+        return tt
+
+    def _filter_one(
+        self, x: tuple[float, ...], z: tuple[float, float, float], t: float
+    ) -> tuple[float, float, float]:
+        """The shoulder filter for one frame (Python floats; the operations of
+        :meth:`_filter_chunk`): information ``x`` (see :func:`_weighted`) of the measured
+        centre ``z`` at time ``t``."""
+        s_b = self.block_shoulder_
+        dx, dy, dz = z[0] - s_b[0], z[1] - s_b[1], z[2] - s_b[2]
+        u = math.sqrt(dx * dx + dy * dy + dz * dz) / SHOULDER_GATE_CM
+        u2 = u * u
+        g = 1.0 / (1.0 + u2 * u2)
+        acc = tuple(a + v * g for a, v in zip(self.block_sum_, x, strict=True))
+        if self.block_t_ is None:
+            self.block_t_ = t
+        dt = t - self.block_t_
+        qdt = self.calibration.tracking.drift_cm_per_sqrt_s**2 * (dt if dt > 0.0 else 0.0)
+        pn, s = _kalman(self.block_variance_, s_b, qdt, acc)
+        self.frames_ += 1
+        if self.frames_ % FILTER_BLOCK_FRAMES == 0:
+            self.block_variance_, self.block_shoulder_, self.block_t_ = pn, s, t
+            self.block_sum_ = (0.0,) * 9
         else:
-            # the shoulder measurement and filter go block by block: blocks are cut at
-            # boundaries counted from the first frame ever, and each frame's measurement
-            # starts from the filtered centre at the last block boundary (drift within a
-            # block is a fraction of a mm; starting from the calibrated centre instead can
-            # be cm off late in a recording and land in the wrong minimum), so every frame
-            # starts from the same estimate however the stream was chunked
-            first = (-self.frames_) % BLOCK_FRAMES
-            cuts = [0, *range(first if first else BLOCK_FRAMES, n, BLOCK_FRAMES), n]
-            parts = []
-            for i0, i1 in itertools.pairwise(cuts):
-                if i1 > i0:
-                    pb: _Vec = (p[0][i0:i1], p[1][i0:i1], p[2][i0:i1])
-                    parts.append(self._measure_block(pb, None if tt is None else tt[i0:i1]))
-            if len(parts) == 1:
-                sh, r_m, er_m = parts[0]
-            else:
-                sh = np.concatenate([q[0] for q in parts])
-                r_m = tuple(np.concatenate([q[1][j] for q in parts]) for j in range(9))  # type: ignore[assignment]
-                er_m = np.concatenate([q[2] for q in parts])
-        # the angles about the filtered centre: every frame on its own, so all at once
-        sx, sy, sz = sh[:, 0:1], sh[:, 1:2], sh[:, 2:3]
-        rel: _Vec = (p[0] - sx, p[1] - sy, p[2] - sz)
-        if not self.calibration.tracking.enabled:
-            self.frames_ += n
-            r, er = _start(arm, geom, rel)
-            iterations = INIT_ITERATIONS + FINAL_ITERATIONS
-        else:
-            r, er = r_m, er_m
-            iterations = FINAL_ITERATIONS
-        for _ in range(iterations):
-            r, er, _, _ = _gn(arm, rel, r, er, None)
-        resid = _resid(arm, rel, r, er)[:, 0]
-        rm = np.concatenate(r, axis=1).reshape(n, 3, 3)
-        er_f = er[:, 0].copy()
-        bad = np.flatnonzero(resid > RETRY_RESIDUAL_CM)
-        if bad.size:
-            # a wrong minimum (or a glitch): start that frame afresh and keep the better fit
-            pr: _Vec = (rel[0][bad], rel[1][bad], rel[2][bad])
-            r2, er2 = _solve_soa(arm, geom, pr, INIT_ITERATIONS + FINAL_ITERATIONS)
-            resid2 = _resid(arm, pr, r2, er2)[:, 0]
-            better = resid2 < resid[bad]
-            idx = bad[better]
-            rm2 = np.concatenate(r2, axis=1).reshape(-1, 3, 3)
-            rm[idx], er_f[idx], resid[idx] = rm2[better], er2[better, 0], resid2[better]
-        angles, self.last_sfe_ = angles_from_rotation(rm, er_f, self.last_sfe_)
-        shoulder_tr = sh @ self._body  # back to the transmitter frame: B^T s
-        return IKResult(angles=angles, shoulder_cm=shoulder_tr, residual_cm=resid)
+            self.block_sum_ = acc
+        self.shoulder_ = np.array(s)
+        return s
+
+    def _filter_chunk(
+        self, x: tuple[FloatArray, ...], z: tuple[FloatArray, ...], tt: FloatArray
+    ) -> FloatArray:
+        """Causal Kalman filter of the shoulder centre (random walk) for ``n`` frames:
+        information ``x`` (9 arrays ``(n, 1)``, see :func:`_weighted`) of the measured centres
+        ``z`` (3 arrays ``(n, 1)``) at times ``tt`` (n,).
+
+        Frames are fused block by block (:data:`FILTER_BLOCK_FRAMES`, counted from the first
+        frame): a frame's estimate is the posterior from the state at its block's start, grown
+        by the random walk up to the frame's time, and the block's information so far. A
+        measurement far from the block's starting centre (:data:`SHOULDER_GATE_CM`) counts
+        less. Only the block-to-block step is sequential. Returns the centres ``(n, 3)``.
+        """
+        n = tt.shape[0]
+        m = FILTER_BLOCK_FRAMES
+        pos0 = self.frames_ % m
+        nb = (pos0 + n + m - 1) // m
+        cols = np.concatenate(x, axis=1)  # (n, 9)
+        zx, zy, zz = z[0][:, 0], z[1][:, 0], z[2][:, 0]
+        acc = np.empty((n, 9))
+        if self.block_t_ is None:
+            self.block_t_ = float(tt[0])
+        q = self.calibration.tracking.drift_cm_per_sqrt_s**2
+        # the state at each block's start: sequential over the blocks
+        ps = np.empty((nb, 6))
+        ss = np.empty((nb, 3))
+        ts = np.empty(nb)
+        p_b, s_b, t_b = self.block_variance_, self.block_shoulder_, self.block_t_
+        first: FloatArray = np.array(self.block_sum_)
+        zero9 = np.zeros(9)
+        tl = tt.tolist()
+        for b in range(nb):
+            ps[b], ss[b], ts[b] = p_b, s_b, t_b
+            i0 = max(0, b * m - pos0)
+            i1 = min(n, (b + 1) * m - pos0)
+            dx, dy, dz = zx[i0:i1] - s_b[0], zy[i0:i1] - s_b[1], zz[i0:i1] - s_b[2]
+            u = np.sqrt(dx * dx + dy * dy + dz * dz) / SHOULDER_GATE_CM
+            u2 = u * u
+            g = 1.0 / (1.0 + u2 * u2)
+            rows = np.concatenate([(first if b == 0 else zero9)[None, :], cols[i0:i1] * g[:, None]])
+            acc[i0:i1] = np.cumsum(rows, axis=0)[1:]
+            if (b + 1) * m - pos0 <= n:  # the block ends within the chunk
+                e = i1 - 1
+                dt = tl[e] - t_b
+                qdt = q * (dt if dt > 0.0 else 0.0)
+                p_b, s_b = _kalman(p_b, s_b, qdt, tuple(acc[e].tolist()))
+                t_b = tl[e]
+        blk = (pos0 + np.arange(n)) // m
+        pf, sf = ps[blk], ss[blk]
+        qdt_f = q * np.maximum(tt - ts[blk], 0.0)
+        _, (sx, sy, sz) = _kalman(
+            tuple(pf[:, k] for k in range(6)),
+            (sf[:, 0], sf[:, 1], sf[:, 2]),
+            qdt_f,
+            tuple(acc[:, k] for k in range(9)),
+        )
+        self.block_variance_, self.block_shoulder_, self.block_t_ = p_b, s_b, t_b
+        self.frames_ += n
+        self.block_sum_ = (0.0,) * 9 if self.frames_ % m == 0 else tuple(acc[n - 1].tolist())
+        out = np.stack([sx, sy, sz], axis=1)
+        self.shoulder_ = out[n - 1].copy()
+        return out
 
     def _solve_one(self, p_tr: FloatArray, tt: FloatArray | None) -> IKResult:
-        """:meth:`solve` for one frame with shoulder tracking: the same operations on
-        Python floats (bit for bit the same result, a fraction of the cost)."""
+        """One frame with shoulder tracking: the operations of :func:`solve_many` on Python
+        floats (bit for bit the same result, a fraction of the cost)."""
         arm = self._arm
         b = self._body_l
         qx, qy, qz = p_tr[0, :, 0].tolist(), p_tr[0, :, 1].tolist(), p_tr[0, :, 2].tolist()
@@ -1160,8 +1463,8 @@ class IKSolver:
             [b[3] * qx[k] + b[4] * qy[k] + b[5] * qz[k] for k in k4],
             [b[6] * qx[k] + b[7] * qy[k] + b[8] * qz[k] for k in k4],
         )
-        # the shoulder measurement (one frame is within one block)
-        b0, b1, b2 = self.block_shoulder_.tolist()
+        # the shoulder measurement, from the calibrated centre
+        b0, b1, b2 = self._s0
         rel0 = ([v - b0 for v in p[0]], [v - b1 for v in p[1]], [v - b2 for v in p[2]])
         r, er = _start1(arm, rel0)
         for _ in range(INIT_ITERATIONS):
@@ -1177,10 +1480,20 @@ class IKSolver:
         resid_m = _resid1(
             arm, ([v - m0 for v in p[0]], [v - m1 for v in p[1]], [v - m2 for v in p[2]]), r, er
         )
-        sx, sy, sz = self._filter1(s_meas, info, resid_m, None if tt is None else float(tt[0]))
-        self.frames_ += 1
-        if self.frames_ % BLOCK_FRAMES == 0:
-            self.block_shoulder_ = self.shoulder_.copy()
+        if resid_m > RETRY_MEASURE_CM:
+            pb: _Vec = (np.array([p[0]]), np.array([p[1]]), np.array([p[2]]))
+            r2, er2, s2, info2, res2 = _retry_measure(arm, pb)
+            if res2[0, 0] < resid_m:
+                r = tuple(float(v[0, 0]) for v in r2)
+                er = float(er2[0, 0])
+                s_meas = (float(s2[0][0, 0]), float(s2[1][0, 0]), float(s2[2][0, 0]))
+                info = tuple(float(v[0, 0]) for v in info2)
+                resid_m = float(res2[0, 0])
+        t = float(self._times(tt, 1)[0])
+        sd = float(self.calibration.tracking.sensor_noise_cm)
+        sx, sy, sz = self._filter_one(
+            _weighted(s_meas, info, resid_m, sd * sd, 3.0 * sd), s_meas, t
+        )
         # the angles about the filtered centre
         sh = np.array([[sx, sy, sz]])
         rel = ([v - sx for v in p[0]], [v - sy for v in p[1]], [v - sz for v in p[2]])
@@ -1192,193 +1505,208 @@ class IKSolver:
         resid = np.array([res])
         if res > RETRY_RESIDUAL_CM:
             pr: _Vec = (np.array([rel[0]]), np.array([rel[1]]), np.array([rel[2]]))
-            r2, er2 = _solve_soa(arm, self._geom, pr, INIT_ITERATIONS + FINAL_ITERATIONS)
-            resid2 = _resid(arm, pr, r2, er2)[:, 0]
+            r2f, er2f = _solve_soa(arm, self._geom, pr, FRESH_ITERATIONS)
+            resid2 = _resid(arm, pr, r2f, er2f)[:, 0]
             if resid2[0] < res:
-                rm = np.concatenate(r2, axis=1).reshape(1, 3, 3)
-                er_f, resid = er2[:, 0].copy(), resid2
+                rm = np.concatenate(r2f, axis=1).reshape(1, 3, 3)
+                er_f, resid = er2f[:, 0].copy(), resid2
         angles, self.last_sfe_ = angles_from_rotation(rm, er_f, self.last_sfe_)
-        return IKResult(angles=angles, shoulder_cm=sh @ self._body, residual_cm=resid)
-
-    def _measure_block(self, p: _Vec, t: FloatArray | None) -> tuple[FloatArray, _Rot, FloatArray]:
-        """Shoulder measurements and filter for frames ``p`` (body axes, ``(n, 4)`` per
-        component) that lie within one block: the filtered centres ``(n, 3)``, and the pose
-        of the measuring fit (the start of the final one)."""
-        n = p[0].shape[0]
-        arm = self._arm
-        b0, b1, b2 = self.block_shoulder_.tolist()
-        r, er = _solve_soa(arm, self._geom, (p[0] - b0, p[1] - b1, p[2] - b2), INIT_ITERATIONS)
-        s_meas: _Vec = (np.full((n, 1), b0), np.full((n, 1), b1), np.full((n, 1), b2))
-        info: tuple[FloatArray, ...] | None = None
-        for it in range(TRACK_ITERATIONS):
-            last = it == TRACK_ITERATIONS - 1
-            r, er, s_new, info = _gn(arm, p, r, er, s_meas, info=last)
-            assert s_new is not None
-            s_meas = s_new
-        assert info is not None
-        resid_m = _resid(arm, (p[0] - s_meas[0], p[1] - s_meas[1], p[2] - s_meas[2]), r, er)
-        s_f = self._filter(s_meas, info, resid_m, t, n)
-        self.frames_ += n
-        if self.frames_ % BLOCK_FRAMES == 0:
-            self.block_shoulder_ = self.shoulder_.copy()
-        return s_f, r, er
-
-    def _filter1(
-        self, s_meas: tuple[float, ...], info: tuple[float, ...], resid: float, t: float | None
-    ) -> tuple[float, float, float]:
-        """:meth:`_filter` for one frame, on Python floats (the same operations)."""
-        tracking = self.calibration.tracking
-        tt = self.frames_ / tracking.nominal_rate_hz if t is None else t
-        prev = tt if self.last_t_ is None else self.last_t_
-        dt = tt - prev
-        qdt = tracking.drift_cm_per_sqrt_s**2 * (dt if dt > 0.0 else 0.0)
-        noise_var = tracking.sensor_noise_cm**2
-        gate = 3.0 * tracking.sensor_noise_cm
-        q = resid / gate
-        w = 1.0 / (noise_var * (1.0 + q * q))
-        l00, l01, l02, l11, l12, l22 = (v * w for v in info)
-        zx, zy, zz = s_meas
-        lz = (
-            l00 * zx + l01 * zy + l02 * zz,
-            l01 * zx + l11 * zy + l12 * zz,
-            l02 * zx + l12 * zy + l22 * zz,
-            l00,
-            l01,
-            l02,
-            l11,
-            l12,
-            l22,
+        return IKResult(
+            angles=angles, shoulder_cm=_to_transmitter(self._body_l, sh), residual_cm=resid
         )
-        sx, sy, sz = self.shoulder_.tolist()
-        p = self.variance_
-        # predict: P + q dt I (isotropic random walk; P kept as a full matrix below)
-        a00, a01, a02, a11, a12, a22 = p
-        w_ = qdt
-        a00 += w_
-        a11 += w_
-        a22 += w_
-        # information form: P' = (P^-1 + L)^-1, s' = P' (P^-1 s + L z)
-        c00 = a11 * a22 - a12 * a12
-        c01 = a02 * a12 - a01 * a22
-        c02 = a01 * a12 - a02 * a11
-        c11 = a00 * a22 - a02 * a02
-        c12 = a01 * a02 - a00 * a12
-        c22 = a00 * a11 - a01 * a01
-        det = a00 * c00 + a01 * c01 + a02 * c02
-        z0, z1, z2, m00, m01, m02, m11, m12, m22 = lz
-        i00 = c00 / det + m00
-        i01 = c01 / det + m01
-        i02 = c02 / det + m02
-        i11 = c11 / det + m11
-        i12 = c12 / det + m12
-        i22 = c22 / det + m22
-        v0 = (c00 * sx + c01 * sy + c02 * sz) / det + z0
-        v1 = (c01 * sx + c11 * sy + c12 * sz) / det + z1
-        v2 = (c02 * sx + c12 * sy + c22 * sz) / det + z2
-        d00 = i11 * i22 - i12 * i12
-        d01 = i02 * i12 - i01 * i22
-        d02 = i01 * i12 - i02 * i11
-        d11 = i00 * i22 - i02 * i02
-        d12 = i01 * i02 - i00 * i12
-        d22 = i00 * i11 - i01 * i01
-        det2 = i00 * d00 + i01 * d01 + i02 * d02
-        p = (d00 / det2, d01 / det2, d02 / det2, d11 / det2, d12 / det2, d22 / det2)
-        sx = p[0] * v0 + p[1] * v1 + p[2] * v2
-        sy = p[1] * v0 + p[3] * v1 + p[4] * v2
-        sz = p[2] * v0 + p[4] * v1 + p[5] * v2
-        self.shoulder_ = np.array([sx, sy, sz])
-        self.variance_ = p
-        self.last_t_ = float(tt)
-        return sx, sy, sz
 
-    def _filter(
-        self,
-        s_meas: _Vec,
-        info: tuple[FloatArray, ...],
-        resid: FloatArray,
-        t: FloatArray | None,
-        n: int,
-    ) -> FloatArray:
-        """Causal Kalman filter of the shoulder centre (random walk), frame by frame.
 
-        ``s_meas`` per-frame centres (x, y, z each ``(n, 1)``), ``info`` their information
-        (per unit noise variance, body axes: ``(i00, i01, i02, i11, i12, i22)`` each
-        ``(n, 1)``), ``resid`` ``(n, 1)`` their fit residual (cm). Returns the filtered
-        centres ``(n, 3)``.
-        """
-        tracking = self.calibration.tracking
-        if t is None:
-            # frame k of the stream at k / rate: the same times however it is chunked
-            tt = (self.frames_ + np.arange(n, dtype=np.float64)) / tracking.nominal_rate_hz
+def solve_many(
+    work: Sequence[tuple[IKSolver, ArrayLike, ArrayLike | None]],
+) -> list[IKResult]:
+    """Solve the frames of several solvers (trackers) in one vectorised pass.
+
+    ``work``: ``(solver, sensors_cm (n_i, 4, 3), t (n_i,) or None)`` per solver, each
+    solver at most once. Every frame is measured and solved on its own, with its solver's
+    arm; only the shoulder filter and the angles' singular-pose hold run per solver. The
+    results are those of ``solver.solve(sensors_cm, t)`` for each, bit for bit, and each
+    solver's state advances the same way.
+    """
+    items: list[tuple[IKSolver, FloatArray, FloatArray | None]] = []
+    for solver, sensors, t in work:
+        p_tr = _check_sensors(sensors)
+        tt: FloatArray | None = None
+        if t is not None:
+            tt = np.asarray(t, dtype=np.float64).reshape(-1)
+            if tt.shape[0] != p_tr.shape[0]:
+                raise KinematicsError(f"t must have shape ({p_tr.shape[0]},) s; got {np.shape(t)}")
+        items.append((solver, p_tr, tt))
+    out: list[IKResult | None] = [None] * len(items)
+    batch: list[int] = []
+    alone = sum(1 for it in items if it[1].shape[0]) == 1
+    for i, (solver, p_tr, tt) in enumerate(items):
+        n = p_tr.shape[0]
+        if n == 0:
+            out[i] = IKResult.empty()
+        elif not solver.calibration.tracking.enabled:
+            out[i] = _solve_untracked(solver, p_tr)
+        elif n == 1 and alone:
+            out[i] = solver._solve_one(p_tr, tt)
         else:
-            tt = t
-        prev = np.concatenate([[tt[0] if self.last_t_ is None else self.last_t_], tt[:-1]])
-        qdt = (tracking.drift_cm_per_sqrt_s**2 * np.maximum(tt - prev, 0.0)).tolist()
-        noise_var = tracking.sensor_noise_cm**2
-        # frames that fit badly (slipped band, glitch) say little about the shoulder
-        gate = 3.0 * tracking.sensor_noise_cm
-        w = 1.0 / (noise_var * (1.0 + (resid / gate) ** 2))
-        l00, l01, l02, l11, l12, l22 = (v * w for v in info)
-        zx, zy, zz = s_meas
-        # information-weighted measurement lam @ z, computed vectorised
-        lz = np.concatenate(
-            [
-                l00 * zx + l01 * zy + l02 * zz,
-                l01 * zx + l11 * zy + l12 * zz,
-                l02 * zx + l12 * zy + l22 * zz,
-                l00,
-                l01,
-                l02,
-                l11,
-                l12,
-                l22,
-            ],
-            axis=1,
-        ).tolist()
-        sx, sy, sz = (float(v) for v in self.shoulder_)
-        p = self.variance_
-        out = np.empty((n, 3))
-        for i in range(n):
-            # predict: P + q dt I (isotropic random walk; P kept as a full matrix below)
-            a00, a01, a02, a11, a12, a22 = p
-            w_ = qdt[i]
-            a00 += w_
-            a11 += w_
-            a22 += w_
-            # information form: P' = (P^-1 + L)^-1, s' = P' (P^-1 s + L z)
-            c00 = a11 * a22 - a12 * a12
-            c01 = a02 * a12 - a01 * a22
-            c02 = a01 * a12 - a02 * a11
-            c11 = a00 * a22 - a02 * a02
-            c12 = a01 * a02 - a00 * a12
-            c22 = a00 * a11 - a01 * a01
-            det = a00 * c00 + a01 * c01 + a02 * c02
-            z0, z1, z2, m00, m01, m02, m11, m12, m22 = lz[i]
-            i00 = c00 / det + m00
-            i01 = c01 / det + m01
-            i02 = c02 / det + m02
-            i11 = c11 / det + m11
-            i12 = c12 / det + m12
-            i22 = c22 / det + m22
-            v0 = (c00 * sx + c01 * sy + c02 * sz) / det + z0
-            v1 = (c01 * sx + c11 * sy + c12 * sz) / det + z1
-            v2 = (c02 * sx + c12 * sy + c22 * sz) / det + z2
-            d00 = i11 * i22 - i12 * i12
-            d01 = i02 * i12 - i01 * i22
-            d02 = i01 * i12 - i02 * i11
-            d11 = i00 * i22 - i02 * i02
-            d12 = i01 * i02 - i00 * i12
-            d22 = i00 * i11 - i01 * i01
-            det2 = i00 * d00 + i01 * d01 + i02 * d02
-            p = (d00 / det2, d01 / det2, d02 / det2, d11 / det2, d12 / det2, d22 / det2)
-            sx = p[0] * v0 + p[1] * v1 + p[2] * v2
-            sy = p[1] * v0 + p[3] * v1 + p[4] * v2
-            sz = p[2] * v0 + p[4] * v1 + p[5] * v2
-            out[i, 0], out[i, 1], out[i, 2] = sx, sy, sz
-        self.shoulder_ = np.array([sx, sy, sz])
-        self.variance_ = p
-        self.last_t_ = float(tt[-1])
-        return out
+            batch.append(i)
+    if batch:
+        for i, res in zip(batch, _solve_tracked([items[i] for i in batch]), strict=True):
+            out[i] = res
+    return [r if r is not None else IKResult.empty() for r in out]
+
+
+def _solve_untracked(solver: IKSolver, p_tr: FloatArray) -> IKResult:
+    """Frames about the calibrated shoulder centre (tracking off)."""
+    n = p_tr.shape[0]
+    arm, geom = solver._arm, solver._geom
+    p = solver._body_axes(p_tr)
+    b0, b1, b2 = solver._s0
+    rel: _Vec = (p[0] - b0, p[1] - b1, p[2] - b2)
+    solver.frames_ += n
+    r, er = _solve_soa(arm, geom, rel, FRESH_ITERATIONS)
+    sh = np.broadcast_to(np.array(solver._s0), (n, 3))
+    return _finish([solver], [n], arm, rel, r, er, sh)[0]
+
+
+def _solve_tracked(items: list[tuple[IKSolver, FloatArray, FloatArray | None]]) -> list[IKResult]:
+    solvers = [it[0] for it in items]
+    counts = [it[1].shape[0] for it in items]
+    single = len(items) == 1
+    noise = [float(sv.calibration.tracking.sensor_noise_cm) for sv in solvers]
+    if single:
+        solver = solvers[0]
+        arm = solver._arm
+        p = solver._body_axes(items[0][1])
+        s0: _Vec = solver._s0  # type: ignore[assignment]
+        noise_var: Any = noise[0] * noise[0]
+        gate: Any = 3.0 * noise[0]
+    else:
+        arm = _Arm.stack([sv._arm for sv in solvers], counts)
+        p = _body_axes_rows(solvers, counts, np.concatenate([it[1] for it in items]))
+        s0 = _rows(solvers, counts, lambda sv: sv._s0)  # type: ignore[assignment]
+        noise_var = _rows(solvers, counts, lambda sv: (_noise_sd(sv) * _noise_sd(sv),))[0]
+        gate = _rows(solvers, counts, lambda sv: (3.0 * _noise_sd(sv),))[0]
+    r, er, s_meas, info, resid_m = _measure(arm, p, s0)
+    x = _weighted(s_meas, info, resid_m, noise_var, gate)
+    # the shoulder filter: per solver, in stream order
+    n = p[0].shape[0]
+    sh = np.empty((n, 3))
+    xm = np.concatenate(x, axis=1)  # (n, 9)
+    zm = np.concatenate(s_meas, axis=1)  # (n, 3)
+    xl: list[list[float]] | None = None
+    zl: list[list[float]] | None = None
+    i0 = 0
+    for (solver, _, tt), k in zip(items, counts, strict=True):
+        i1 = i0 + k
+        if k == 1:
+            if xl is None or zl is None:
+                xl, zl = xm.tolist(), zm.tolist()
+            if tt is None:
+                t1 = solver.frames_ / solver.calibration.tracking.nominal_rate_hz
+            else:
+                t1 = float(tt[0])
+            z1 = zl[i0]
+            sh[i0] = solver._filter_one(tuple(xl[i0]), (z1[0], z1[1], z1[2]), t1)
+        else:
+            sh[i0:i1] = solver._filter_chunk(
+                tuple(xm[i0:i1, j : j + 1] for j in range(9)),
+                tuple(zm[i0:i1, j : j + 1] for j in range(3)),
+                solver._times(tt, k),
+            )
+        i0 = i1
+    # the angles about the filtered centre: every frame on its own
+    rel: _Vec = (p[0] - sh[:, 0:1], p[1] - sh[:, 1:2], p[2] - sh[:, 2:3])
+    for _ in range(FINAL_ITERATIONS):
+        r, er, _, _ = _gn(arm, rel, r, er, None)
+    return _finish(solvers, counts, arm, rel, r, er, sh)
+
+
+def _noise_sd(solver: IKSolver) -> float:
+    """The sensors' noise sd (cm) the solver's filter assumes."""
+    return float(solver.calibration.tracking.sensor_noise_cm)
+
+
+def _rows(solvers: list[IKSolver], counts: list[int], fn: Any) -> tuple[FloatArray, ...]:
+    """Per-solver floats ``fn(solver)`` (a tuple) repeated over each solver's rows:
+    ``(n, 1)`` arrays, one per element of the tuple."""
+    vals = np.array([fn(sv) for sv in solvers], dtype=np.float64)  # (k, m)
+    rep = np.repeat(vals, np.asarray(counts), axis=0)
+    return tuple(rep[:, j : j + 1] for j in range(vals.shape[1]))
+
+
+def _body_axes_rows(solvers: list[IKSolver], counts: list[int], p_tr: FloatArray) -> _Vec:
+    """:meth:`IKSolver._body_axes` for the rows of several solvers (each its own axes)."""
+    b = _rows(solvers, counts, lambda sv: sv._body_l)
+    qx, qy, qz = p_tr[:, :, 0], p_tr[:, :, 1], p_tr[:, :, 2]
+    return (
+        b[0] * qx + b[1] * qy + b[2] * qz,
+        b[3] * qx + b[4] * qy + b[5] * qz,
+        b[6] * qx + b[7] * qy + b[8] * qz,
+    )
+
+
+def _to_transmitter(b: Sequence[Any], sh: FloatArray) -> FloatArray:
+    """Centres ``(n, 3)`` from body axes back to the transmitter frame: ``B^T s``."""
+    sx, sy, sz = sh[:, 0:1], sh[:, 1:2], sh[:, 2:3]
+    return np.concatenate(
+        [
+            b[0] * sx + b[3] * sy + b[6] * sz,
+            b[1] * sx + b[4] * sy + b[7] * sz,
+            b[2] * sx + b[5] * sy + b[8] * sz,
+        ],
+        axis=1,
+    )
+
+
+def _finish(
+    solvers: list[IKSolver],
+    counts: list[int],
+    arm: _Arm,
+    rel: _Vec,
+    r: _Rot,
+    er: FloatArray,
+    sh: FloatArray,
+) -> list[IKResult]:
+    """Residuals, the retry of frames that still fit badly, and the angles per solver."""
+    n = rel[0].shape[0]
+    resid = _resid(arm, rel, r, er)[:, 0]
+    rm = np.concatenate(r, axis=1).reshape(n, 3, 3)
+    er_f = er[:, 0].copy()
+    bad = np.flatnonzero(resid > RETRY_RESIDUAL_CM)
+    if bad.size:
+        # a wrong minimum (or a glitch): start that frame afresh and keep the better fit
+        pr: _Vec = (rel[0][bad], rel[1][bad], rel[2][bad])
+        sub = arm.rows(bad)
+        r2, er2 = _solve_soa(sub, solvers[0]._geom, pr, FRESH_ITERATIONS)
+        resid2 = _resid(sub, pr, r2, er2)[:, 0]
+        better = resid2 < resid[bad]
+        idx = bad[better]
+        rm2 = np.concatenate(r2, axis=1).reshape(-1, 3, 3)
+        rm[idx], er_f[idx], resid[idx] = rm2[better], er2[better, 0], resid2[better]
+    if len(solvers) == 1:
+        solver = solvers[0]
+        angles, solver.last_sfe_ = angles_from_rotation(rm, er_f, solver.last_sfe_)
+        shoulder = _to_transmitter(solver._body_l, sh)
+        return [IKResult(angles=angles, shoulder_cm=shoulder, residual_cm=resid)]
+    # all rows at once; a solver with a singular pose again on its own (it needs its history)
+    angles, _ = angles_from_rotation(rm, er_f, None)
+    singular = np.hypot(rm[:, 1, 0], rm[:, 1, 1]) < SINGULAR_COS_SAA
+    shoulder = _to_transmitter(_rows(solvers, counts, lambda sv: sv._body_l), sh)
+    out = []
+    i0 = 0
+    for solver, k in zip(solvers, counts, strict=True):
+        i1 = i0 + k
+        if singular[i0:i1].any():
+            angles[i0:i1], solver.last_sfe_ = angles_from_rotation(
+                rm[i0:i1], er_f[i0:i1], solver.last_sfe_
+            )
+        else:
+            solver.last_sfe_ = float(angles[i1 - 1, 0])
+        out.append(
+            IKResult(angles=angles[i0:i1], shoulder_cm=shoulder[i0:i1], residual_cm=resid[i0:i1])
+        )
+        i0 = i1
+    return out
 
 
 def inverse(sensors_cm: ArrayLike, calib: Calibration, t: ArrayLike | None = None) -> FloatArray:
@@ -1424,4 +1752,5 @@ __all__ = [
     "joint_positions",
     "kabsch_pivot",
     "solve_fixed",
+    "solve_many",
 ]
