@@ -315,3 +315,47 @@ def test_several_trackers_in_one_process_each_with_its_own_seq(mosquitto: Mosqui
     for tid, path in zip(("lab-1", "lab-2"), paths, strict=True):
         n = len(classify_recording(read_recording(path), model))
         assert seqs[tid] == list(range(n))
+
+
+def test_trackers_of_one_process_run_together_and_each_gets_its_own_segments() -> None:
+    """Several trackers fed frame by frame in one process: their chunks run through one
+    batcher (the inverse kinematics of all of them in one call per loop turn), and every
+    tracker publishes exactly the segments that classifying its recording alone gives."""
+    from streamprim.service.batching import StepBatcher
+    from streamprim.service.daemon import TrackerJob, serve
+
+    model = PrimitiveModel.load(model_path())
+    recs = [read_recording(p) for p in corpus_paths()]
+    recs.append(recs[0])  # the same motion twice: two trackers, two states
+
+    class FrameByFrame:
+        description = "frames"
+        orientation_kind = None
+
+        def __init__(self, rec: object, step: int) -> None:
+            self.rec = rec
+            self.stations = 4
+            self.step = step
+
+        async def chunks(self):  # type: ignore[no-untyped-def]
+            r = self.rec
+            for a in range(0, len(r), 4 * self.step):  # type: ignore[arg-type]
+                b = a + 4 * self.step
+                yield StationChunk(r.t[a:b], r.station[a:b], r.xyz[a:b])  # type: ignore[attr-defined]
+                await asyncio.sleep(0)
+
+    cols = [CollectListener() for _ in recs]
+    jobs = [
+        TrackerJob(FrameByFrame(r, step), TrackerPipeline(f"t{i}", model), [c])
+        for i, (r, step, c) in enumerate(zip(recs, (1, 1, 3), cols, strict=True))
+    ]
+    batcher = StepBatcher()
+    asyncio.run(serve(jobs, asyncio.Event(), batcher))
+    assert batcher.largest == len(jobs)  # they did run together
+    assert batcher.batches < batcher.chunks
+    for i, (rec, col) in enumerate(zip(recs, cols, strict=True)):
+        want = classify_recording(rec, model, tracker=f"t{i}")
+        assert len(want) >= 2
+        assert [_strip_rate(comparable(m)) for m in col.segments] == [
+            _strip_rate(comparable(m)) for m in want
+        ]

@@ -1,7 +1,9 @@
 """Run several trackers in one process until the sources end or a signal arrives.
 
 Each tracker has its own source, pipeline (stage state, ``seq``) and listeners, and runs as
-one task of an :class:`asyncio.TaskGroup`. SIGINT/SIGTERM set a stop event: every tracker
+one task of an :class:`asyncio.TaskGroup`; with several, their chunks go through one
+:class:`~streamprim.service.batching.StepBatcher`, so the inverse kinematics of all trackers
+runs as one vectorised call per loop turn. SIGINT/SIGTERM set a stop event: every tracker
 stops reading, finishes the segment in progress (``flush``), its publisher delivers the
 queue and publishes ``offline``, and :func:`serve` returns. A tracker that fails (its port
 cannot be opened, its recording is bad) is logged and does not stop the others; the first
@@ -18,6 +20,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 from streamprim.errors import StreamprimError
+from streamprim.service.batching import StepBatcher
 from streamprim.service.pipeline import Counters, Listener, TrackerPipeline, run_tracker
 from streamprim.service.sources import Source
 
@@ -61,15 +64,24 @@ def stop_on_signals(stop: asyncio.Event) -> Iterator[None]:
             loop.remove_signal_handler(sig)
 
 
-async def serve(jobs: Sequence[TrackerJob], stop: asyncio.Event) -> dict[str, Counters]:
-    """Run every job to its end (or until ``stop``); return each tracker's counters."""
+async def serve(
+    jobs: Sequence[TrackerJob], stop: asyncio.Event, batcher: StepBatcher | None = None
+) -> dict[str, Counters]:
+    """Run every job to its end (or until ``stop``); return each tracker's counters.
+
+    ``batcher``: the one the trackers share (default: a new one when there are several).
+    """
     results: dict[str, Counters] = {}
     errors: list[StreamprimError] = []
+    if batcher is None and len(jobs) > 1:
+        batcher = StepBatcher()
 
     async def one(job: TrackerJob) -> None:
         tid = job.pipeline.tracker
         try:
-            results[tid] = await run_tracker(job.source, job.pipeline, job.listeners, stop)
+            results[tid] = await run_tracker(
+                job.source, job.pipeline, job.listeners, stop, batcher=batcher
+            )
             c = results[tid]
             log.info(
                 "tracker %s: done: %d frames, %d segments, %d serial faults",

@@ -199,15 +199,27 @@ class TrackerPipeline:
         self._rate_n = 0
 
     def push(self, chunk: StationChunk) -> StepOutput:
+        """Run ``chunk`` through every stage (see :func:`push_many`, which this is for one)."""
+        out = push_many([self], [chunk])[0]
+        if isinstance(out, StreamprimError):
+            raise out
+        return out
+
+    def _assemble(self, chunk: StationChunk) -> Any:
         c = self.counters
         c.samples += len(chunk)
         c.serial_faults += chunk.faults
         assembled = self.frames.push(chunk.t, chunk.station, chunk.xyz, chunk.orientation)
         c.incomplete_frames += len(assembled.incomplete)
         c.frames += len(assembled.frames)
-        t, raw = self._ik(assembled.frames)
-        step = self._downstream(t, raw, chunk.arrived)
-        return StepOutput(step.angles, step.segments, step.arrived, assembled.frames)
+        return assembled
+
+    def _ik_failed(self, exc: KinematicsError) -> None:
+        # e.g. the arm did not move enough to calibrate: start calibrating afresh rather
+        # than stop the tracker
+        self.counters.ik_failures += 1
+        log.warning("tracker %s: %s; calibrating again", self.tracker, exc)
+        self.ik.reset()
 
     def finish(self) -> StepOutput:
         """End of stream: flush the frame assembler, the IK and the segmenter."""
@@ -234,19 +246,6 @@ class TrackerPipeline:
         else:
             t, ang = res.t, res.angles
         return np.asarray(t, dtype=np.float64), np.asarray(ang, dtype=np.float64)
-
-    def _ik(self, frames: Any) -> tuple[FloatArray, FloatArray]:
-        if len(frames) == 0:
-            return np.zeros(0), np.zeros((0, 4))
-        try:
-            return self._ik_result(self.ik.process(frames))
-        except KinematicsError as exc:
-            # e.g. the arm did not move enough to calibrate: start calibrating afresh rather
-            # than stop the tracker
-            self.counters.ik_failures += 1
-            log.warning("tracker %s: %s; calibrating again", self.tracker, exc)
-            self.ik.reset()
-            return np.zeros(0), np.zeros((0, 4))
 
     @property
     def stream_rate(self) -> float | None:
@@ -295,6 +294,49 @@ class TrackerPipeline:
         return out
 
 
+def push_many(
+    pipes: Sequence[TrackerPipeline], chunks: Sequence[StationChunk]
+) -> list[StepOutput | StreamprimError]:
+    """Run one chunk per pipeline (tracker) through every stage, the trackers together.
+
+    The inverse kinematics of all of them is one vectorised call
+    (:func:`~streamprim.stages.ik.process_many`): what costs a live tracker most per frame is
+    shared by every tracker of the process. Each pipeline's result equals its own
+    :meth:`TrackerPipeline.push`; an error in one (a bad chunk) is returned in its place and
+    leaves the others alone.
+    """
+    from streamprim.stages.ik import process_many
+
+    out: list[StepOutput | StreamprimError] = []
+    assembled: list[Any] = []
+    for pipe, chunk in zip(pipes, chunks, strict=True):
+        try:
+            assembled.append(pipe._assemble(chunk))
+        except StreamprimError as exc:
+            assembled.append(exc)
+    live = [i for i, a in enumerate(assembled) if not isinstance(a, StreamprimError)]
+    ik_out = process_many([pipes[i].ik for i in live], [assembled[i].frames for i in live])
+    by_pipe = dict(zip(live, ik_out, strict=True))
+    for i, (pipe, chunk) in enumerate(zip(pipes, chunks, strict=True)):
+        a = assembled[i]
+        if isinstance(a, StreamprimError):
+            out.append(a)
+            continue
+        res = by_pipe[i]
+        if isinstance(res, KinematicsError):
+            pipe._ik_failed(res)
+            t, raw = np.zeros(0), np.zeros((0, 4))
+        else:
+            t, raw = pipe._ik_result(res)
+        try:
+            step = pipe._downstream(t, raw, chunk.arrived)
+        except StreamprimError as exc:
+            out.append(exc)
+            continue
+        out.append(StepOutput(step.angles, step.segments, step.arrived, a.frames))
+    return out
+
+
 def dispatch(step: StepOutput, listeners: Sequence[Listener]) -> None:
     for lst in listeners:
         if step.frames is not None and len(step.frames):
@@ -310,9 +352,14 @@ async def run_tracker(
     pipeline: TrackerPipeline,
     listeners: Sequence[Listener],
     stop: asyncio.Event | None = None,
+    batcher: Any = None,
 ) -> Counters:
     """Feed ``source`` through ``pipeline`` to ``listeners`` until the source ends or
     ``stop`` is set; then finish the segment in progress and stop the listeners.
+
+    ``batcher`` (a :class:`~streamprim.service.batching.StepBatcher` shared by the trackers
+    of the process): hand each chunk to it instead of running it here, so that all trackers'
+    chunks of a loop turn run together.
 
     A :class:`StreamprimError` from the source (e.g. a bad recording line) ends the stream
     after everything before it has been delivered, and is re-raised.
@@ -336,7 +383,18 @@ async def run_tracker(
                     lst.on_samples(chunk)
                     if chunk.faults:
                         lst.on_fault(f"{chunk.faults} serial faults")
-                step = pipeline.push(chunk)
+                if batcher is None:
+                    step = pipeline.push(chunk)
+                else:
+                    fut = batcher.submit(pipeline, chunk)
+                    try:
+                        step = await asyncio.shield(fut)
+                    except asyncio.CancelledError:
+                        # stopped while the batch runs: the chunk was received, deliver it
+                        await asyncio.wait([fut])
+                        if not fut.cancelled() and fut.exception() is None:
+                            dispatch(fut.result(), started)
+                        raise
                 dispatch(step, started)
                 if step.segments:
                     # let the publisher put the segment on the wire before the next chunk

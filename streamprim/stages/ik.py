@@ -23,10 +23,12 @@ run between :class:`~streamprim.stages.frames.FrameAssembler` and the filter:
 The output is identical whether frames arrive whole, in chunks, or one at a time (the
 calibration window is fixed by time, not by chunk; each frame's solve is independent of its
 batch; the carried state is explicit). :func:`recording_angles` is the batch equivalent.
+:func:`process_many` runs several stages (trackers) at once, the same as each alone.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,7 +36,7 @@ from numpy.typing import NDArray
 
 from streamprim.errors import KinematicsError
 from streamprim.kinematics.calibration import Calibration, ShoulderTracking, calibrate
-from streamprim.kinematics.inverse import IKSolver, joint_positions
+from streamprim.kinematics.inverse import IKResult, IKSolver, joint_positions, solve_many
 from streamprim.recordings import Frames, Recording
 
 FloatArray = NDArray[np.float64]
@@ -313,6 +315,57 @@ class OnlineIK:
         return self._solve(all_t, all_p)
 
 
+def process_many(
+    stages: Sequence[OnlineIK], frames: Sequence[Frames]
+) -> list[IKChunk | KinematicsError]:
+    """:meth:`OnlineIK.process_detailed` for several stages (one per tracker) at once.
+
+    The calibrated stages' frames are solved in one vectorised call
+    (:func:`~streamprim.kinematics.inverse.solve_many`); a stage still calibrating buffers
+    (or calibrates) on its own. Each result is what the stage's own ``process_detailed``
+    gives, bit for bit; a stage whose frames cannot be solved gets its
+    :class:`KinematicsError` in its place, and the others are not affected.
+    """
+    out: list[IKChunk | KinematicsError] = [IKChunk.empty()] * len(stages)
+    work: list[tuple[IKSolver, FloatArray, FloatArray]] = []
+    where: list[int] = []
+    for i, (stage, fr) in enumerate(zip(stages, frames, strict=True)):
+        try:
+            if stage._solver is None or fr.stations != STATIONS or len(fr) == 0:
+                out[i] = stage.process_detailed(fr)
+                continue
+            t = np.asarray(fr.t, dtype=np.float64)
+            work.append((stage._solver, stage._align(fr), t))
+            where.append(i)
+        except KinematicsError as exc:
+            out[i] = exc
+    if not work:
+        return out
+    try:
+        results: list[IKResult | KinematicsError] = list(solve_many(work))
+    except KinematicsError:
+        # one tracker's frames are bad (the checks run before any state changes): solve each
+        # on its own, so that only that one fails
+        results = []
+        for solver, pos, t in work:
+            try:
+                results.append(solver.solve(pos, t))
+            except KinematicsError as exc:
+                results.append(exc)
+    for i, (_, _, t), res in zip(where, work, results, strict=True):
+        out[i] = (
+            res
+            if isinstance(res, KinematicsError)
+            else IKChunk(
+                t=t.copy(),
+                angles=res.angles,
+                shoulder_cm=res.shoulder_cm,
+                residual_cm=res.residual_cm,
+            )
+        )
+    return out
+
+
 def recording_angles(
     rec: Recording,
     calibration: Calibration | None = None,
@@ -346,6 +399,7 @@ __all__ = [
     "DEFAULT_CALIBRATION_S",
     "IKChunk",
     "OnlineIK",
+    "process_many",
     "recording_angles",
     "recording_ik",
 ]
