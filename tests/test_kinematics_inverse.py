@@ -417,12 +417,13 @@ def test_solver_gives_the_same_bits_whole_in_chunks_and_frame_by_frame(
 def test_solving_several_trackers_at_once_gives_each_its_own_bits() -> None:
     """The live daemon solves the frames of all its trackers in one call: each tracker (its
     own arm, body axes, shoulder, noise; one frame or several per call, sometimes none)
-    gets exactly what solving it alone gives, including a glitch frame solved afresh."""
+    gets exactly what solving it alone gives, including a glitch frame solved afresh, both
+    when the call solves the frames one by one and as one vectorised pass."""
     from streamprim.kinematics.inverse import solve_many
 
     rng = np.random.default_rng(5)
     streams = []
-    for k in range(4):
+    for k in range(12):
         angles = smooth_motion(rng, 4.0)
         n = angles.shape[0]
         anth = jittered_arm(rng)
@@ -450,7 +451,8 @@ def test_solving_several_trackers_at_once_gives_each_its_own_bits() -> None:
     while any(p < s[1].shape[0] for p, s in zip(pos, streams, strict=True)):
         work = []
         for k, (_, sensors, t) in enumerate(streams):
-            size = [1, 1, 3, 0, 1, 17][(step + k) % 6]
+            # first every tracker one frame per call (as live), then mixed chunks
+            size = 1 if step < 30 else [1, 1, 3, 0, 1, 17][(step + k) % 6]
             j = min(sensors.shape[0], pos[k] + size)
             work.append((solvers[k], sensors[pos[k] : j], t[pos[k] : j]))
             pos[k] = j

@@ -99,6 +99,11 @@ RETRY_RESIDUAL_CM = 1.0
 """A frame whose final fit is worse than this (RMS, cm) is solved again from a fresh
 closed-form start about the filtered shoulder, and the better fit is kept."""
 
+VECTOR_MIN_FRAMES = 10
+"""Fewer single frames than this (of as many trackers) are solved one by one on Python
+floats (about 0.13 ms each), more as one vectorised pass (about 1 ms for the pass, plus
+0.02 ms a frame): the same bits either way."""
+
 FRESH_ITERATIONS = 4
 """Gauss-Newton iterations from the closed-form start about a known centre: a retried
 frame, and every frame when shoulder tracking is off."""
@@ -447,6 +452,8 @@ class _Arm:
     fc: Any
     phi_w: Any
     scalar: bool
+    row: FloatArray
+    _rows: FloatArray
 
     def __init__(self, geom: ArmGeometry) -> None:
         self.upper = float(geom.upper)
@@ -467,47 +474,45 @@ class _Arm:
         self.fc = tuple(float(v) for v in np.mean(geom.fore, axis=0))
         self.phi_w = math.atan2(self.o1[0], self.o1[2] - self.upper)
         self.scalar = True
+        # every attribute in one row (layout: from_rows), for stacking arms cheaply
+        self.row = np.array(
+            [
+                self.upper, *self.o1, *self.ox.tolist(), *self.oy.tolist(), *self.oz.tolist(),
+                *self.my_l, self.my_sum, self.beta0, self.rho, self.phi, *self.fc, self.phi_w,
+            ]
+        )  # fmt: skip
+
+    ROW = 25
+    """Values per arm in :attr:`row`."""
+
+    @classmethod
+    def from_rows(cls, rows: FloatArray) -> _Arm:
+        """Arms stacked row by row: ``rows`` ``(n, ROW)`` (one :attr:`row` per frame). Every
+        attribute the vectorised algebra reads becomes a per-row array (a column view), so
+        each row is computed exactly as with its own arm."""
+        r = np.asfortranarray(rows)
+        out = cls.__new__(cls)
+        out.upper = r[:, 0:1]
+        out.o1 = [r[:, 1:2], r[:, 2:3], r[:, 3:4]]
+        out.ox, out.oy, out.oz = r[:, 4:7], r[:, 7:10], r[:, 10:13]
+        out.my = r[:, 13:17]
+        out.my_sum, out.beta0, out.rho, out.phi = r[:, 17:18], r[:, 18:19], r[:, 19:20], r[:, 20:21]
+        out.fc = (r[:, 21:22], r[:, 22:23], r[:, 23:24])
+        out.phi_w = r[:, 24:25]
+        out.scalar = False
+        out._rows = r
+        return out
 
     @classmethod
     def stack(cls, arms: Sequence[_Arm], counts: Sequence[int]) -> _Arm:
-        """Several arms as one, row by row: ``counts[i]`` rows of ``arms[i]``. Every
-        attribute the vectorised algebra reads becomes a per-row array, so each row is
-        computed exactly as with its own arm."""
-        out = cls.__new__(cls)
-        reps = np.asarray(counts)
-
-        def col(vals: list[float]) -> FloatArray:
-            return np.repeat(np.asarray(vals, dtype=np.float64), reps)[:, None]
-
-        def mat(vals: list[FloatArray]) -> FloatArray:
-            return np.repeat(np.stack(vals), reps, axis=0)
-
-        out.upper = col([a.upper for a in arms])
-        out.o1 = [col([a.o1[j] for a in arms]) for j in range(3)]
-        out.ox = mat([a.ox for a in arms])
-        out.oy = mat([a.oy for a in arms])
-        out.oz = mat([a.oz for a in arms])
-        out.my = mat([a.my for a in arms])
-        out.my_sum = col([a.my_sum for a in arms])
-        out.beta0 = col([a.beta0 for a in arms])
-        out.rho = col([a.rho for a in arms])
-        out.phi = col([a.phi for a in arms])
-        out.fc = tuple(col([a.fc[j] for a in arms]) for j in range(3))
-        out.phi_w = col([a.phi_w for a in arms])
-        out.scalar = False
-        return out
+        """Several arms as one: ``counts[i]`` rows of ``arms[i]``."""
+        return cls.from_rows(np.repeat(np.stack([a.row for a in arms]), np.asarray(counts), axis=0))
 
     def rows(self, idx: NDArray[np.intp]) -> _Arm:
         """This arm for the rows ``idx`` of a batch (itself when it is one arm)."""
         if self.scalar:
             return self
-        out = _Arm.__new__(_Arm)
-        for name in ("upper", "ox", "oy", "oz", "my", "my_sum", "beta0", "rho", "phi", "phi_w"):
-            setattr(out, name, getattr(self, name)[idx])
-        out.o1 = [v[idx] for v in self.o1]
-        out.fc = tuple(v[idx] for v in self.fc)
-        out.scalar = False
-        return out
+        return _Arm.from_rows(self._rows[idx])
 
     def model(self, er: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Sensors in the upper-arm frame for ``er`` ``(n, 1)`` rad: ``mx``, ``mz`` ``(n, 4)``
@@ -1276,7 +1281,7 @@ class IKResult:
         )
 
 
-def _check_sensors(sensors_cm: ArrayLike) -> FloatArray:
+def _check_shape(sensors_cm: ArrayLike) -> FloatArray:
     p = np.asarray(sensors_cm, dtype=np.float64)
     if p.ndim == 2 and p.shape == (4, 3):
         p = p[None]
@@ -1285,6 +1290,11 @@ def _check_sensors(sensors_cm: ArrayLike) -> FloatArray:
             f"sensor positions must have shape (n, 4, 3) cm (stations 1..4, x y z); "
             f"got shape {np.shape(sensors_cm)}"
         )
+    return p
+
+
+def _check_sensors(sensors_cm: ArrayLike) -> FloatArray:
+    p = _check_shape(sensors_cm)
     if not np.all(np.isfinite(p)):
         bad = int(np.flatnonzero(~np.all(np.isfinite(p), axis=(1, 2)))[0])
         raise KinematicsError(f"sensor positions of frame {bad} are not finite: {p[bad].tolist()}")
@@ -1320,6 +1330,10 @@ class IKSolver:
         self._body_l: list[float] = self._body.reshape(9).tolist()
         s0 = (self._body @ np.asarray(self.calibration.shoulder_cm, dtype=np.float64)).tolist()
         self._s0: tuple[float, float, float] = (s0[0], s0[1], s0[2])
+        sd = float(self.calibration.tracking.sensor_noise_cm)
+        # what a batch needs per row (see _solve_tracked): the arm, the calibrated centre,
+        # the noise variance and gate of the filter's weights, the body axes
+        self._row = np.concatenate([self._arm.row, s0, [sd * sd, 3.0 * sd], self._body_l])
         self.reset()
 
     def reset(self) -> None:
@@ -1529,16 +1543,25 @@ def solve_many(
     """
     items: list[tuple[IKSolver, FloatArray, FloatArray | None]] = []
     for solver, sensors, t in work:
-        p_tr = _check_sensors(sensors)
+        p_tr = _check_shape(sensors)
         tt: FloatArray | None = None
         if t is not None:
             tt = np.asarray(t, dtype=np.float64).reshape(-1)
             if tt.shape[0] != p_tr.shape[0]:
                 raise KinematicsError(f"t must have shape ({p_tr.shape[0]},) s; got {np.shape(t)}")
         items.append((solver, p_tr, tt))
+    if not items:
+        return []
+    # every check before any state changes: a bad frame raises and no solver has moved on
+    p_all = items[0][1] if len(items) == 1 else np.concatenate([it[1] for it in items])
+    if not np.isfinite(p_all).all():
+        for it in items:
+            _check_sensors(it[1])
     out: list[IKResult | None] = [None] * len(items)
     batch: list[int] = []
-    alone = sum(1 for it in items if it[1].shape[0]) == 1
+    sizes = [it[1].shape[0] for it in items]
+    # a few single frames cost less one by one on floats than as one small vectorised pass
+    alone = all(k <= 1 for k in sizes) and sum(sizes) < VECTOR_MIN_FRAMES
     for i, (solver, p_tr, tt) in enumerate(items):
         n = p_tr.shape[0]
         if n == 0:
@@ -1550,7 +1573,9 @@ def solve_many(
         else:
             batch.append(i)
     if batch:
-        for i, res in zip(batch, _solve_tracked([items[i] for i in batch]), strict=True):
+        whole = len(batch) == len(items) and len(items) > 1
+        results = _solve_tracked([items[i] for i in batch], p_all if whole else None)
+        for i, res in zip(batch, results, strict=True):
             out[i] = res
     return [r if r is not None else IKResult.empty() for r in out]
 
@@ -1565,27 +1590,41 @@ def _solve_untracked(solver: IKSolver, p_tr: FloatArray) -> IKResult:
     solver.frames_ += n
     r, er = _solve_soa(arm, geom, rel, FRESH_ITERATIONS)
     sh = np.broadcast_to(np.array(solver._s0), (n, 3))
-    return _finish([solver], [n], arm, rel, r, er, sh)[0]
+    return _finish([solver], [n], arm, rel, r, er, sh, solver._body_l)[0]
 
 
-def _solve_tracked(items: list[tuple[IKSolver, FloatArray, FloatArray | None]]) -> list[IKResult]:
+def _solve_tracked(
+    items: list[tuple[IKSolver, FloatArray, FloatArray | None]], p_all: FloatArray | None = None
+) -> list[IKResult]:
+    """Tracked frames of one or more solvers; ``p_all`` their sensors concatenated, if at hand."""
     solvers = [it[0] for it in items]
     counts = [it[1].shape[0] for it in items]
-    single = len(items) == 1
-    noise = [float(sv.calibration.tracking.sensor_noise_cm) for sv in solvers]
-    if single:
+    if len(items) == 1:
         solver = solvers[0]
         arm = solver._arm
         p = solver._body_axes(items[0][1])
         s0: _Vec = solver._s0  # type: ignore[assignment]
-        noise_var: Any = noise[0] * noise[0]
-        gate: Any = 3.0 * noise[0]
+        sd = float(solver.calibration.tracking.sensor_noise_cm)
+        noise_var: Any = sd * sd
+        gate: Any = 3.0 * sd
+        body: Sequence[Any] = solver._body_l
     else:
-        arm = _Arm.stack([sv._arm for sv in solvers], counts)
-        p = _body_axes_rows(solvers, counts, np.concatenate([it[1] for it in items]))
-        s0 = _rows(solvers, counts, lambda sv: sv._s0)  # type: ignore[assignment]
-        noise_var = _rows(solvers, counts, lambda sv: (_noise_sd(sv) * _noise_sd(sv),))[0]
-        gate = _rows(solvers, counts, lambda sv: (3.0 * _noise_sd(sv),))[0]
+        rows = np.stack([sv._row for sv in solvers])
+        if any(k != 1 for k in counts):
+            rows = np.repeat(rows, np.asarray(counts), axis=0)
+        rows = np.asfortranarray(rows)
+        k0 = _Arm.ROW
+        arm = _Arm.from_rows(rows[:, :k0])
+        s0 = (rows[:, k0 : k0 + 1], rows[:, k0 + 1 : k0 + 2], rows[:, k0 + 2 : k0 + 3])
+        noise_var, gate = rows[:, k0 + 3 : k0 + 4], rows[:, k0 + 4 : k0 + 5]
+        body = b = [rows[:, k0 + 5 + j : k0 + 6 + j] for j in range(9)]
+        p_tr = p_all if p_all is not None else np.concatenate([it[1] for it in items])
+        qx, qy, qz = p_tr[:, :, 0], p_tr[:, :, 1], p_tr[:, :, 2]
+        p = (
+            b[0] * qx + b[1] * qy + b[2] * qz,
+            b[3] * qx + b[4] * qy + b[5] * qz,
+            b[6] * qx + b[7] * qy + b[8] * qz,
+        )
     r, er, s_meas, info, resid_m = _measure(arm, p, s0)
     x = _weighted(s_meas, info, resid_m, noise_var, gate)
     # the shoulder filter: per solver, in stream order
@@ -1618,31 +1657,7 @@ def _solve_tracked(items: list[tuple[IKSolver, FloatArray, FloatArray | None]]) 
     rel: _Vec = (p[0] - sh[:, 0:1], p[1] - sh[:, 1:2], p[2] - sh[:, 2:3])
     for _ in range(FINAL_ITERATIONS):
         r, er, _, _ = _gn(arm, rel, r, er, None)
-    return _finish(solvers, counts, arm, rel, r, er, sh)
-
-
-def _noise_sd(solver: IKSolver) -> float:
-    """The sensors' noise sd (cm) the solver's filter assumes."""
-    return float(solver.calibration.tracking.sensor_noise_cm)
-
-
-def _rows(solvers: list[IKSolver], counts: list[int], fn: Any) -> tuple[FloatArray, ...]:
-    """Per-solver floats ``fn(solver)`` (a tuple) repeated over each solver's rows:
-    ``(n, 1)`` arrays, one per element of the tuple."""
-    vals = np.array([fn(sv) for sv in solvers], dtype=np.float64)  # (k, m)
-    rep = np.repeat(vals, np.asarray(counts), axis=0)
-    return tuple(rep[:, j : j + 1] for j in range(vals.shape[1]))
-
-
-def _body_axes_rows(solvers: list[IKSolver], counts: list[int], p_tr: FloatArray) -> _Vec:
-    """:meth:`IKSolver._body_axes` for the rows of several solvers (each its own axes)."""
-    b = _rows(solvers, counts, lambda sv: sv._body_l)
-    qx, qy, qz = p_tr[:, :, 0], p_tr[:, :, 1], p_tr[:, :, 2]
-    return (
-        b[0] * qx + b[1] * qy + b[2] * qz,
-        b[3] * qx + b[4] * qy + b[5] * qz,
-        b[6] * qx + b[7] * qy + b[8] * qz,
-    )
+    return _finish(solvers, counts, arm, rel, r, er, sh, body)
 
 
 def _to_transmitter(b: Sequence[Any], sh: FloatArray) -> FloatArray:
@@ -1666,8 +1681,10 @@ def _finish(
     r: _Rot,
     er: FloatArray,
     sh: FloatArray,
+    body: Sequence[Any],
 ) -> list[IKResult]:
-    """Residuals, the retry of frames that still fit badly, and the angles per solver."""
+    """Residuals, the retry of frames that still fit badly, and the angles per solver
+    (``body``: the 9 entries of the body axes, floats or per row)."""
     n = rel[0].shape[0]
     resid = _resid(arm, rel, r, er)[:, 0]
     rm = np.concatenate(r, axis=1).reshape(n, 3, 3)
@@ -1686,12 +1703,12 @@ def _finish(
     if len(solvers) == 1:
         solver = solvers[0]
         angles, solver.last_sfe_ = angles_from_rotation(rm, er_f, solver.last_sfe_)
-        shoulder = _to_transmitter(solver._body_l, sh)
+        shoulder = _to_transmitter(body, sh)
         return [IKResult(angles=angles, shoulder_cm=shoulder, residual_cm=resid)]
     # all rows at once; a solver with a singular pose again on its own (it needs its history)
     angles, _ = angles_from_rotation(rm, er_f, None)
     singular = np.hypot(rm[:, 1, 0], rm[:, 1, 1]) < SINGULAR_COS_SAA
-    shoulder = _to_transmitter(_rows(solvers, counts, lambda sv: sv._body_l), sh)
+    shoulder = _to_transmitter(body, sh)
     out = []
     i0 = 0
     for solver, k in zip(solvers, counts, strict=True):
