@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import signal
 from collections.abc import Iterator, Sequence
@@ -95,9 +96,17 @@ async def serve(
             results[tid] = job.pipeline.counters
             errors.append(exc)
 
-    async with asyncio.TaskGroup() as tg:
-        for job in jobs:
-            tg.create_task(one(job), name=f"tracker-{job.pipeline.tracker}")
+    # what exists now (modules, the model, the stages) lives as long as the service: keep it
+    # out of the garbage collector's full passes, which would scan it all and stall every
+    # tracker (measured: 100 ms pauses with 30 trackers, the cause of the p99 latency)
+    gc.collect()
+    gc.freeze()
+    try:
+        async with asyncio.TaskGroup() as tg:
+            for job in jobs:
+                tg.create_task(one(job), name=f"tracker-{job.pipeline.tracker}")
+    finally:
+        gc.unfreeze()
     if errors:
         raise errors[0]
     return results
