@@ -215,14 +215,22 @@ def replay_throughput(seconds: float = 600.0, repeat: int = 3) -> dict[str, Any]
     csv = work / "long.csv"
     write_recording(csv, rec)
 
-    def csv_once() -> tuple[float, int, dict[str, float]]:
+    from streamprim.stages.ik import recording_ik
+
+    # a saved calibration (`--calibration`), as a lab replays its sessions: the same arm
+    calib = recording_ik(rec)[1]
+
+    def csv_once(calibration: Any = None) -> tuple[float, int, dict[str, float]]:
         t0 = time.perf_counter()
         src = RecordingSource(csv, Pacer(None))
         t_read = time.perf_counter() - t0
-        pipe = TrackerPipeline("bench", model, stations=src.stations)
+        pipe = TrackerPipeline("bench", model, stations=src.stations, calibration=calibration)
         stage = _instrument(pipe)
         col = CollectListener()
-        asyncio.run(run_tracker(src, pipe, [col]))
+        try:
+            asyncio.run(run_tracker(src, pipe, [col]))
+        finally:
+            _uninstrument()
         total = time.perf_counter() - t0
         stage["read_csv_s"] = t_read
         return total, len(col.segments), stage
@@ -230,6 +238,8 @@ def replay_throughput(seconds: float = 600.0, repeat: int = 3) -> dict[str, Any]
     runs = [csv_once() for _ in range(repeat)]
     med = statistics.median(r[0] for r in runs)
     stages = {k: statistics.median(r[2][k] for r in runs) for k in runs[0][2]}
+    runs_c = [csv_once(calib) for _ in range(repeat)]
+    med_c = statistics.median(r[0] for r in runs_c)
     out: dict[str, Any] = {
         "stream_s": dur,
         "frames": len(rec) // 4,
@@ -237,17 +247,28 @@ def replay_throughput(seconds: float = 600.0, repeat: int = 3) -> dict[str, Any]
         "csv_s": med,
         "csv_x_realtime": dur / med,
         "csv_stage_s": stages,
+        "csv_calibrated_s": med_c,
+        "csv_calibrated_x_realtime": dur / med_c,
+        "csv_calibrated_stage_s": {
+            k: statistics.median(r[2][k] for r in runs_c) for k in runs_c[0][2]
+        },
     }
-    cap = _capture_throughput(rec, model, work, repeat)
+    cap = _capture_throughput(rec, model, work, repeat, calib)
     if cap is not None:
         out.update(cap)
         out["capture_x_realtime"] = dur / cap["capture_s"]
+        if "capture_calibrated_s" in cap:
+            out["capture_calibrated_x_realtime"] = dur / cap["capture_calibrated_s"]
     shutil.rmtree(work, ignore_errors=True)
     return out
 
 
 def _instrument(pipe: Any) -> dict[str, float]:
-    """Wrap the pipeline's stages to accumulate the time spent in each (s)."""
+    """Wrap the pipeline's stages to accumulate the time spent in each (s). The IK of a
+    pipeline runs through ``streamprim.stages.ik.process_many`` (all of a process's trackers
+    at once), so that is what ``ik_s`` times; call :func:`_uninstrument` afterwards."""
+    import streamprim.stages.ik as ik_module
+
     acc: dict[str, float] = {
         "frames_s": 0.0,
         "ik_s": 0.0,
@@ -268,15 +289,28 @@ def _instrument(pipe: Any) -> dict[str, float]:
 
         setattr(obj, name, timed)
 
+    _ORIGINAL["process_many"] = ik_module.process_many
     wrap(pipe.frames, "push", "frames_s")
-    wrap(pipe.ik, "process", "ik_s")
+    wrap(ik_module, "process_many", "ik_s")
     wrap(pipe.filter, "process", "filter_s")
     wrap(pipe.seg, "push", "seg2_s")
     wrap(pipe.classifier, "classify", "classify_s")
     return acc
 
 
-def _capture_throughput(rec: Any, model: Any, work: Path, repeat: int) -> dict[str, Any] | None:
+_ORIGINAL: dict[str, Any] = {}
+
+
+def _uninstrument() -> None:
+    import streamprim.stages.ik as ik_module
+
+    if "process_many" in _ORIGINAL:
+        ik_module.process_many = _ORIGINAL.pop("process_many")
+
+
+def _capture_throughput(
+    rec: Any, model: Any, work: Path, repeat: int, calib: Any = None
+) -> dict[str, Any] | None:
     try:
         from streamprim.service.sources import CaptureSource, write_capture_of
     except ImportError:
@@ -288,21 +322,25 @@ def _capture_throughput(rec: Any, model: Any, work: Path, repeat: int) -> dict[s
     path = work / "long.capture"
     write_capture_of(rec, path)
 
-    def once() -> tuple[float, float]:
+    def once(calibration: Any = None) -> tuple[float, float]:
         t0 = time.perf_counter()
         src = CaptureSource(path, Pacer(None))
         t_dec = time.perf_counter() - t0
-        pipe = TrackerPipeline("bench", model, stations=src.stations)
+        pipe = TrackerPipeline("bench", model, stations=src.stations, calibration=calibration)
         asyncio.run(run_tracker(src, pipe, [CollectListener()]))
         return time.perf_counter() - t0, t_dec
 
     runs = [once() for _ in range(repeat)]
-    return {
+    out = {
         "capture_s": statistics.median(r[0] for r in runs),
         "capture_decode_s": statistics.median(r[1] for r in runs),
         "capture_bytes": path.stat().st_size,
         "capture_reads": len(rec) // 4,
     }
+    if calib is not None:
+        runs_c = [once(calib) for _ in range(repeat)]
+        out["capture_calibrated_s"] = statistics.median(r[0] for r in runs_c)
+    return out
 
 
 # ------------------------------------------------------------- 2. end-to-end latency
@@ -465,29 +503,92 @@ def detection_delay(subjects: int = 2, stimuli: int = 10) -> dict[str, Any]:
 # ------------------------------------------------------------------- 4. capacity
 
 
+def _shifted(items: list[Any], seconds: float, i: int, n: int) -> Any:
+    """Tracker ``i`` of ``n``'s stream: the corpus recordings from a different one on, and
+    a different part of it, so that the trackers' segments do not all end at the same
+    moment (the same stream a fraction of a frame apart would close every tracker's
+    segment in the same 33 ms: a burst no lab of independent subjects makes)."""
+    from streamprim.recordings import Recording
+
+    k = i % len(items)
+    rot = items[k:] + items[:k]
+    shift = 4 * int(30.0 * 10.0 * (i // len(items)) / max(1, (n + len(items) - 1) // len(items)))
+    r = _long_recording(seconds + 10.5, rot)
+    end = shift + 4 * int(30.0 * seconds)
+    return Recording(
+        t=r.t[shift:end], station=r.station[shift:end], xyz=r.xyz[shift:end], metadata=r.metadata
+    )
+
+
+class _Ticker:
+    """One wake-up of the event loop for all trackers' frames due within ``tick_s``.
+
+    A daemon reading many serial ports wakes once for every port that has data (one
+    ``epoll``); a source that sleeps on its own timer per frame instead costs a wake-up per
+    frame per tracker (on this VM ~0.2 ms of CPU each: that alone would cap one core at a
+    few dozen trackers). The capacity figure uses this shared tick, as the ports would."""
+
+    def __init__(self, tick_s: float) -> None:
+        import heapq
+
+        self.tick_s = tick_s
+        self._heap: list[tuple[float, int, asyncio.Future[None]]] = []
+        self._n = 0
+        self._wake: asyncio.Event | None = None
+        self._push = heapq.heappush
+        self._pop = heapq.heappop
+        self.wakes = 0
+
+    async def until(self, due: float) -> None:
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        self._n += 1
+        self._push(self._heap, (due, self._n, fut))
+        if self._wake is not None:
+            self._wake.set()
+        await fut
+
+    async def run(self, stop: asyncio.Event) -> None:
+        self._wake = asyncio.Event()
+        while not stop.is_set():
+            now = time.perf_counter()
+            while self._heap and self._heap[0][0] <= now + self.tick_s / 2:
+                fut = self._pop(self._heap)[2]
+                if not fut.done():
+                    fut.set_result(None)
+            self._wake.clear()
+            delay = max(self.tick_s, self._heap[0][0] - now) if self._heap else 1.0
+            self.wakes += 1
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._wake.wait(), delay)
+
+
 def capacity(
     trackers: int,
     url: str | None = None,
     seconds: float = 20.0,
     core: int | None = 0,
     warmup_s: float = 10.0,
+    tick_s: float | None = 0.002,
 ) -> dict[str, Any]:
     """``trackers`` concurrent 30 Hz streams in this process (pinned to one core), each with
     its own pipeline and MQTT connection, paced in real time, frame by frame; a subscriber
     process receives every segment. Latency percentiles (ms) from the closing frame's
     due time to receipt, the fraction of frames late by more than one frame period, and
-    memory per tracker (max RSS growth / trackers, MiB). The first ``warmup_s`` of the
-    streams are left out of the figures: every tracker calibrates its IK on its first 5 s,
-    all at once, which stalls the core for a moment (a start-up cost, reported apart)."""
+    memory per tracker (max RSS growth / trackers, MiB). Every tracker starts from a saved
+    calibration (see below); the first ``warmup_s`` of the streams (connecting, the first
+    segments) are left out of the figures. The trackers' chunks run through one
+    :class:`~streamprim.service.batching.StepBatcher`, as ``streamprim run`` runs them."""
     if url is None:
         with mosquitto() as u:
-            return capacity(trackers, u, seconds, core, warmup_s)
+            return capacity(trackers, u, seconds, core, warmup_s, tick_s)
     from streamprim.publish.broker import BrokerSettings
     from streamprim.publish.publisher import PublisherSettings
+    from streamprim.service.batching import StepBatcher
     from streamprim.service.clock import Pacer
     from streamprim.service.daemon import TrackerJob, serve
     from streamprim.service.listeners import PublisherListener
-    from streamprim.service.pipeline import TrackerPipeline
+    from streamprim.service.pipeline import Listener, TrackerPipeline
     from streamprim.service.sources import RecordingSource, StationChunk
 
     old_aff = os.sched_getaffinity(0) if core is not None else None
@@ -497,9 +598,20 @@ def capacity(
         items = _corpus(2, 6)
         model = _model(items)
         rec = _long_recording(seconds, items)
+        # every tracker is one of the corpus subjects and starts from that subject's saved
+        # calibration, as a lab running many devices does (`--calibration`):
+        # self-calibration costs 0.3-0.8 s of CPU once per tracker, which for 200 trackers
+        # would stall the core for minutes before the steady state
+        from streamprim.stages.ik import recording_ik
+
+        subjects = sorted({it.subject for it in items})
+        by_subject = {sj: [it for it in items if it.subject == sj] for sj in subjects}
+        calibs = {sj: recording_ik(_long_recording(20.0, by_subject[sj]))[1] for sj in subjects}
+        per_subject = (trackers + len(subjects) - 1) // len(subjects)
         sub = _SubscriberProcess(url, "+")
         rss0 = _rss_kib()
         arrived: dict[tuple[str, int], float] = {}
+        closed_at: dict[tuple[str, int], float] = {}
         lateness: list[tuple[float, float]] = []
         starts: list[float] = []
         peak_rss = [0]
@@ -520,7 +632,10 @@ def capacity(
                     due = w0 + float(r.t[a + 3]) - t0
                     now = time.perf_counter()
                     if due > now:
-                        await asyncio.sleep(due - now)
+                        if ticker is None:
+                            await asyncio.sleep(due - now)
+                        else:
+                            await ticker.until(due)
                     lateness.append((due, time.perf_counter() - due))
                     if a == 4 * 450:  # 15 s in: every tracker calibrated and streaming
                         peak_rss[0] = max(peak_rss[0], _rss_kib())
@@ -529,32 +644,33 @@ def capacity(
                     )
 
         broker = BrokerSettings.from_url(url)
+
+        class Probe(Listener):
+            """Notes each chunk's due time before it is processed, and when the tracker's
+            IK has calibrated (the steady state starts once all have)."""
+
+            def __init__(self, tid: str, pipe: Any, cur: list[float]) -> None:
+                self.tid, self.pipe, self.cur = tid, pipe, cur
+
+            def on_samples(self, chunk: StationChunk) -> None:
+                self.cur[0] = chunk.arrived
+                if self.tid not in calibrated and self.pipe.ik.calibrated:
+                    calibrated[self.tid] = time.perf_counter()
+                    if len(calibrated) == trackers:  # all streaming: the steady state begins
+                        steady.extend([time.perf_counter() + 2.0, time.process_time()])
+
         jobs = []
         for i in range(trackers):
             tid = f"cap{i}"
-            pipe = TrackerPipeline(tid, model)
+            subject = subjects[i % len(subjects)]
+            pipe = TrackerPipeline(tid, model, calibration=calibs[subject])
             cur = [0.0]
-            orig = pipe.push
 
-            def push(
-                chunk: StationChunk,
-                orig: Any = orig,
-                cur: list[float] = cur,
-                tid: str = tid,
-                pipe: Any = pipe,
-            ) -> Any:
-                cur[0] = chunk.arrived
-                out = orig(chunk)
-                if tid not in calibrated and pipe.ik.calibrated:
-                    calibrated[tid] = time.perf_counter()
-                    if len(calibrated) == trackers:  # all streaming: the steady state begins
-                        steady.extend([time.perf_counter() + 2.0, time.process_time()])
-                return out
+            def on_closed(seg: Any, msg: Any, cur: list[float] = cur, tid: str = tid) -> None:
+                arrived[(tid, msg.seq)] = cur[0]
+                closed_at[(tid, msg.seq)] = time.perf_counter()
 
-            pipe.push = push  # type: ignore[method-assign]
-            pipe.on_closed = lambda seg, msg, cur=cur, tid=tid: arrived.__setitem__(
-                (tid, msg.seq), cur[0]
-            )
+            pipe.on_closed = on_closed
             lst = PublisherListener(
                 broker,
                 PublisherSettings(status_interval_s=30.0),
@@ -562,10 +678,32 @@ def capacity(
                 require_connection=True,
                 connect_within_s=30.0,
             )
-            jobs.append(TrackerJob(Paced(rec, phase=(i / trackers) / 30.0), pipe, [lst]))
+            jobs.append(
+                TrackerJob(
+                    Paced(
+                        _shifted(by_subject[subject], seconds, i // len(subjects), per_subject),
+                        phase=(i / trackers) / 30.0,
+                    ),
+                    pipe,
+                    [Probe(tid, pipe, cur), lst],
+                )
+            )
+        batcher = StepBatcher()
+        ticker = _Ticker(tick_s) if tick_s else None
+
+        async def run_all() -> None:
+            done = asyncio.Event()
+            tick_task = asyncio.create_task(ticker.run(done)) if ticker is not None else None
+            try:
+                await serve(jobs, asyncio.Event(), batcher)
+            finally:
+                done.set()
+                if tick_task is not None:
+                    await tick_task
+
         t_start = time.perf_counter()
         cpu0 = time.process_time()
-        asyncio.run(serve(jobs, asyncio.Event()))
+        asyncio.run(run_all())
         cpu = time.process_time() - cpu0
         wall = time.perf_counter() - t_start
         t_end, cpu_end = time.perf_counter(), time.process_time()
@@ -597,6 +735,18 @@ def capacity(
         "segments": len(arrived),
         "received": len(lat),
         "latency_ms": percentiles(lat, (50, 99)),
+        # the closing frame's due time -> its segment classified, and -> received
+        "pipeline_ms": percentiles(
+            [(closed_at[k] - t) * 1e3 for k, t in arrived.items() if t > cut], (50, 99)
+        ),
+        "delivery_ms": percentiles(
+            [
+                (sub.received[k] - closed_at[k]) * 1e3
+                for k, t in arrived.items()
+                if t > cut and k in sub.received
+            ],
+            (50, 99),
+        ),
         "startup_latency_ms_max": max(startup, default=float("nan")),
         "frames_late_fraction": late,
         "loadavg_1min": os.getloadavg()[0],
@@ -607,6 +757,11 @@ def capacity(
         "trackers_per_core_from_cpu": 1.0 / steady_frac if steady_frac > 0 else float("nan"),
         "steady_s": max(0.0, t_end - cut),
         "mem_per_tracker_mib": max(0, rss1 - rss0) / 1024 / trackers,
+        # the trackers' chunks run together (one IK call per batch): how many per batch
+        "chunks_per_batch": batcher.chunks / max(1, batcher.batches),
+        "largest_batch": batcher.largest,
+        "tick_s": tick_s,
+        "wakes_per_s": (ticker.wakes / wall) if ticker is not None else None,
     }
 
 
@@ -618,18 +773,51 @@ def bench_service_replay(quick: bool, out: Path) -> dict[str, Any]:
 
     begin(quick)
     r = replay_throughput(seconds=pick(30.0, 120.0, 600.0), repeat=pick(1, 1, 3))
-    st = r["csv_stage_s"]
     r["summary"] = (
         f"replay of a {r['stream_s']:.0f} s 30 Hz 4-station stream: "
         f"{r['csv_x_realtime']:.0f}x real time from CSV"
         + (f", {r['capture_x_realtime']:.0f}x from a raw capture" if "capture_s" in r else "")
-        + "; per stage (s): "
-        + ", ".join(f"{k} {v:.3f}" for k, v in st.items())
+        + " (calibrating on its first 10 s); with a saved calibration "
+        + f"{r['csv_calibrated_x_realtime']:.0f}x from CSV"
+        + (
+            f", {r['capture_calibrated_x_realtime']:.0f}x from a raw capture"
+            if "capture_calibrated_s" in r
+            else ""
+        )
+        + "; per stage, saved calibration (s): "
+        + ", ".join(f"{k} {v:.3f}" for k, v in r["csv_calibrated_stage_s"].items())
     )
-    r["table"] = [{"source": "csv", "s": r["csv_s"], "x_realtime": r["csv_x_realtime"]}]
+    r["table"] = [
+        {
+            "source": "csv",
+            "calibration": "from the stream",
+            "s": r["csv_s"],
+            "x_realtime": r["csv_x_realtime"],
+        },
+        {
+            "source": "csv",
+            "calibration": "saved",
+            "s": r["csv_calibrated_s"],
+            "x_realtime": r["csv_calibrated_x_realtime"],
+        },
+    ]
     if "capture_s" in r:
         r["table"].append(
-            {"source": "capture", "s": r["capture_s"], "x_realtime": r["capture_x_realtime"]}
+            {
+                "source": "capture",
+                "calibration": "from the stream",
+                "s": r["capture_s"],
+                "x_realtime": r["capture_x_realtime"],
+            }
+        )
+    if "capture_calibrated_s" in r:
+        r["table"].append(
+            {
+                "source": "capture",
+                "calibration": "saved",
+                "s": r["capture_calibrated_s"],
+                "x_realtime": r["capture_calibrated_x_realtime"],
+            }
         )
     return r
 
@@ -670,8 +858,9 @@ def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
     from benchmarks._data import begin, pick
 
     begin(quick)
-    # quick: one size, so that the suite's --quick run stays under two minutes
-    sizes = pick((2,), (8,), (5, 10, 20, 50, 100, 200))
+    # quick: one size, so that the suite's --quick run stays under two minutes; full: up to
+    # the size where the core no longer keeps up (more than 5 % of the frames late)
+    sizes = pick((2,), (8,), (5, 10, 20, 30, 50, 100, 200))
     rows = []
     for n in sizes:
         r = capacity(n, seconds=pick(16.0, 30.0, 45.0), warmup_s=pick(6.0, 8.0, 12.0))
@@ -680,17 +869,21 @@ def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
                 "trackers": n,
                 "p50_ms": r["latency_ms"]["p50"],
                 "p99_ms": r["latency_ms"]["p99"],
+                "pipeline_p99_ms": r["pipeline_ms"]["p99"],
+                "delivery_p99_ms": r["delivery_ms"]["p99"],
                 "late_frames": r["frames_late_fraction"],
                 "core_per_tracker": r["core_fraction_per_tracker"],
+                "chunks_per_batch": r["chunks_per_batch"],
                 "mib_per_tracker": r["mem_per_tracker_mib"],
                 "segments": r["segments"],
                 "loadavg": r["loadavg_1min"],
             }
         )
-        if r["latency_ms"]["p99"] > 10.0:
+        if r["frames_late_fraction"] > 0.05:
             break
     ok = [row["trackers"] for row in rows if row["p99_ms"] <= 10.0]
-    per_core = 1.0 / statistics.median(row["core_per_tracker"] for row in rows)
+    unsaturated = [row for row in rows if row["late_frames"] <= 0.05] or rows
+    per_core = 1.0 / statistics.median(row["core_per_tracker"] for row in unsaturated)
     return {
         "summary": (
             f"one process on one core: {max(ok) if ok else 0} concurrent 30 Hz trackers passed "
