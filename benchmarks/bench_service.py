@@ -102,6 +102,12 @@ def _model(items: list[Any] | None = None) -> Any:
         return res.model
 
 
+def _one_subject(items: list[Any]) -> list[Any]:
+    """The first subject's recordings: one stream is one person's arm (its calibration fits
+    all of it; another subject's frames would all take the IK's retry)."""
+    return [it for it in items if it.subject == items[0].subject]
+
+
 def _long_recording(seconds: float, items: list[Any]) -> Any:
     """Corpus recordings laid end to end (times shifted) to make one long 4-station stream."""
     from streamprim.recordings import Recording
@@ -209,7 +215,7 @@ def replay_throughput(seconds: float = 600.0, repeat: int = 3) -> dict[str, Any]
 
     items = _corpus(2, 6)
     model = _model(items)
-    rec = _long_recording(seconds, items)
+    rec = _long_recording(seconds, _one_subject(items))
     dur = float(rec.t[-1] - rec.t[0])
     work = Path(tempfile.mkdtemp(prefix="bench-replay-"))
     csv = work / "long.csv"
@@ -369,7 +375,7 @@ def end_to_end_latency(
 
     items = _corpus(2, 6)
     model = _model(items)
-    rec = _long_recording(seconds, items)
+    rec = _long_recording(seconds, _one_subject(items))
     sub = _SubscriberProcess(url, "lat")
     arrived: dict[int, float] = {}
 
@@ -882,15 +888,20 @@ def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
         if r["frames_late_fraction"] > 0.05:
             break
     ok = [row["trackers"] for row in rows if row["p99_ms"] <= 10.0]
-    unsaturated = [row for row in rows if row["late_frames"] <= 0.05] or rows
-    per_core = 1.0 / statistics.median(row["core_per_tracker"] for row in unsaturated)
+    # sustained: the core keeps up (at most 1 % of the frames more than a frame period late)
+    kept = [row for row in rows if row["late_frames"] <= 0.01] or rows[:1]
+    top = max(kept, key=lambda row: row["trackers"])
+    per_core = 1.0 / top["core_per_tracker"]
     return {
         "summary": (
             f"one process on one core: {max(ok) if ok else 0} concurrent 30 Hz trackers passed "
-            f"p99 <= 10 ms (largest size tried that passed); CPU per tracker says "
-            f"{per_core:.0f} trackers fill one core"
+            f"p99 <= 10 ms (largest size tried that passed); {top['trackers']} sustained "
+            f"(at most 1 % of frames late) with p50 {top['p50_ms']:.1f} ms, p99 "
+            f"{top['p99_ms']:.1f} ms; their CPU per tracker says {per_core:.0f} trackers fill "
+            f"one core"
         ),
         "trackers_per_core_from_cpu": per_core,
+        "sustained_trackers": top["trackers"],
         "table": rows,
     }
 

@@ -12,8 +12,9 @@ result never depends on which other frames share its batch):
 1. **Closed-form start.** ``|sensor_k - shoulder|`` for a forearm sensor depends on ``er``
    only (the shoulder rotation drops out), which gives ``cos(er + phi)`` in closed form and
    two candidates ``±``. For each, the whole arm is a rigid body with known sensor positions,
-   pivoting about the shoulder: its rotation is the Kabsch (SVD) fit of those four points.
-   The candidate with the smaller residual wins.
+   pivoting about the shoulder: its rotation starts from aligning the model's and the
+   measured sensors by their sum and by sensor 1 (TRIAD). The candidate with the smaller
+   residual wins.
 2. **Gauss-Newton** on ``(rotation, er)`` (and the shoulder centre when tracked): the
    rotation is updated on SO(3) (``R <- R·exp([d]x)``), never through the Euler angles, so
    the solve has no singular pose at all. Humeral rotation stays observable with the elbow
@@ -35,9 +36,12 @@ package re-exports the function :func:`inverse`, so the attribute
 
 Shoulder drift (paper section 5.2: the shoulder is the origin, so its slow sway must be
 removed): with tracking on, each frame also gives a measurement of the shoulder centre
-(the 7-parameter fit: rotation, er, centre), weighted by how well that frame determines it;
-a scalar Kalman filter (random-walk model, ``drift_cm_per_sqrt_s``) smooths these causally,
-and the angles are re-solved about the filtered centre.
+(the 7-parameter fit: rotation, er, centre, from the calibrated centre, or from the
+forearm's own fit where that lands in a wrong minimum), weighted by how well that frame
+determines it; a Kalman filter (random-walk model, ``drift_cm_per_sqrt_s``) fuses these
+causally, 16 frames per step, and the angles are re-solved about the filtered centre. Every
+frame's measurement is its own, so a chunk is solved at once, and so are the frames of
+several trackers (:func:`solve_many`).
 """
 
 from __future__ import annotations
