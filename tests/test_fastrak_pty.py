@@ -155,4 +155,9 @@ def test_asyncio_transport_on_a_real_pty_reconnects(pty_rig: list[PtyRig], tmp_p
     back = next(e.t for e in trk.events if e.kind == "reopened")
     assert len([x for x in recs if x.t is not None and x.t > back]) > 10
     assert in_order([x.raw for x in recs], r.clean())
-    assert not r.dev.continuous  # close() stopped the stream
+    # close() stopped the stream: it wrote the stop command, which the emulator's own thread
+    # reads off the pty a moment later
+    deadline = time.monotonic() + 2.0
+    while r.dev.continuous and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not r.dev.continuous
