@@ -1195,14 +1195,7 @@ def _measure(
     r, er = _start(arm, rel0)
     for _ in range(INIT_ITERATIONS):
         r, er, _, _ = _gn(arm, rel0, r, er, None)
-    s = s0
-    info: tuple[FloatArray, ...] | None = None
-    for it in range(TRACK_ITERATIONS):
-        r, er, s_new, info = _gn(arm, p, r, er, s, info=it == TRACK_ITERATIONS - 1)
-        assert s_new is not None
-        s = s_new
-    assert info is not None
-    resid = _resid(arm, (p[0] - s[0], p[1] - s[1], p[2] - s[2]), r, er)
+    r, er, s, info, resid = _track(arm, p, r, er, s0, TRACK_ITERATIONS)
     bad = np.flatnonzero(resid[:, 0] > RETRY_MEASURE_CM)
     if bad.size:
         pb: _Vec = (p[0][bad], p[1][bad], p[2][bad])
@@ -1225,18 +1218,26 @@ def _put(a: FloatArray, rows: NDArray[np.intp], v: FloatArray) -> FloatArray:
     return out
 
 
+def _track(
+    arm: _Arm, p: _Vec, r: _Rot, er: FloatArray, s: _Vec, iterations: int
+) -> tuple[_Rot, FloatArray, _Vec, tuple[FloatArray, ...], FloatArray]:
+    """``iterations`` steps of the 7-parameter fit from ``(r, er, s)``: the pose, the
+    centre, its information at the last step and the fit residual ``(n, 1)`` cm."""
+    info: tuple[FloatArray, ...] | None = None
+    for it in range(iterations):
+        r, er, s_new, info = _gn(arm, p, r, er, s, info=it == iterations - 1)
+        assert s_new is not None
+        s = s_new
+    assert info is not None
+    return r, er, s, info, _resid(arm, (p[0] - s[0], p[1] - s[1], p[2] - s[2]), r, er)
+
+
 def _retry_measure(
     arm: _Arm, p: _Vec
 ) -> tuple[_Rot, FloatArray, _Vec, tuple[FloatArray, ...], FloatArray]:
     """The measurement again from :func:`_forearm_start` (frames ``p`` that fit badly)."""
     r, er, s = _forearm_start(arm, p)
-    info: tuple[FloatArray, ...] | None = None
-    for it in range(RETRY_TRACK_ITERATIONS):
-        r, er, s_new, info = _gn(arm, p, r, er, s, info=it == RETRY_TRACK_ITERATIONS - 1)
-        assert s_new is not None
-        s = s_new
-    assert info is not None
-    return r, er, s, info, _resid(arm, (p[0] - s[0], p[1] - s[1], p[2] - s[2]), r, er)
+    return _track(arm, p, r, er, s, RETRY_TRACK_ITERATIONS)
 
 
 def _weighted(
