@@ -330,8 +330,10 @@ def process_many(
     work: list[tuple[IKSolver, FloatArray, FloatArray]] = []
     where: list[int] = []
     for i, (stage, fr) in enumerate(zip(stages, frames, strict=True)):
+        if len(fr) == 0:
+            continue  # nothing to solve (as the pipeline never asked for it)
         try:
-            if stage._solver is None or fr.stations != STATIONS or len(fr) == 0:
+            if stage._solver is None or fr.stations != STATIONS:
                 out[i] = stage.process_detailed(fr)
                 continue
             t = np.asarray(fr.t, dtype=np.float64)
