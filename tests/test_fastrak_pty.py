@@ -157,7 +157,4 @@ def test_asyncio_transport_on_a_real_pty_reconnects(pty_rig: list[PtyRig], tmp_p
     assert in_order([x.raw for x in recs], r.clean())
     # close() stopped the stream: it wrote the stop command, which the emulator's own thread
     # reads off the pty a moment later
-    deadline = time.monotonic() + 2.0
-    while r.dev.continuous and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert not r.dev.continuous
+    assert r.emu.wait_until(lambda dev: not dev.continuous, timeout=5.0)

@@ -858,6 +858,7 @@ class PtyEmulator:
         self._slave: int | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._received = threading.Condition()
         self._open()
 
     def _open(self) -> None:
@@ -928,7 +929,17 @@ class PtyEmulator:
                     return
                 raise
             if data:
-                dev.receive(data, self.clock.now())
+                with self._received:
+                    dev.receive(data, self.clock.now())
+                    self._received.notify_all()
+
+    def wait_until(self, done: Callable[[FastrakDevice], bool], timeout: float) -> bool:
+        """Wait (up to ``timeout`` s) until ``done(device)`` holds, checked each time the
+        device has taken in what the host wrote: e.g. until it has read a command the host
+        sent, which this thread picks off the pty a moment after the write. Returns
+        whether it holds."""
+        with self._received:
+            return self._received.wait_for(lambda: done(self.device), timeout)
 
     def run(self, stop: threading.Event | None = None) -> None:
         """Loop until :meth:`stop` (or ``stop`` is set)."""
