@@ -441,7 +441,7 @@ def _s4(a: FloatArray) -> FloatArray:
 class _Arm:
     """:class:`ArmGeometry` laid out for the component algebra: floats and ``(3,)``/``(4,)``
     arrays for one arm; ``(n, 1)``/``(n, k)`` arrays, a row per frame, for several stacked
-    (:meth:`stack`)."""
+    (:meth:`from_rows`)."""
 
     upper: Any
     o1: Any
@@ -507,11 +507,6 @@ class _Arm:
         out._rows = r
         return out
 
-    @classmethod
-    def stack(cls, arms: Sequence[_Arm], counts: Sequence[int]) -> _Arm:
-        """Several arms as one: ``counts[i]`` rows of ``arms[i]``."""
-        return cls.from_rows(np.repeat(np.stack([a.row for a in arms]), np.asarray(counts), axis=0))
-
     def rows(self, idx: NDArray[np.intp]) -> _Arm:
         """This arm for the rows ``idx`` of a batch (itself when it is one arm)."""
         if self.scalar:
@@ -550,30 +545,31 @@ def _rt_p(r: _Rot, p: _Vec) -> _Vec:
 
 
 def _chol4(
-    a00: FloatArray, a01: FloatArray, a02: FloatArray, a03: FloatArray,
-    a11: FloatArray, a12: FloatArray, a13: FloatArray,
-    a22: FloatArray, a23: FloatArray, a33: FloatArray,
-) -> tuple[FloatArray, ...]:  # fmt: skip
-    """Cholesky factor of symmetric positive definite 4x4 matrices (entries ``(n, 1)``):
+    a00: Any, a01: Any, a02: Any, a03: Any, a11: Any,
+    a12: Any, a13: Any, a22: Any, a23: Any, a33: Any,
+    sqrt: Any = np.sqrt, floor: Any = np.maximum,
+) -> tuple[Any, ...]:  # fmt: skip
+    """Cholesky factor of symmetric positive definite 4x4 matrices (entries ``(n, 1)``, or
+    floats with ``sqrt=math.sqrt, floor=max``: the same bits):
     ``(l00, l10, l20, l30, l11, l21, l31, l22, l32, l33)``."""
     tiny = 1e-300  # J^T J is positive definite here; the floor only keeps NaN out
-    l00 = np.sqrt(np.maximum(a00, tiny))
+    l00 = sqrt(floor(a00, tiny))
     l10 = a01 / l00
     l20 = a02 / l00
     l30 = a03 / l00
-    l11 = np.sqrt(np.maximum(a11 - l10 * l10, tiny))
+    l11 = sqrt(floor(a11 - l10 * l10, tiny))
     l21 = (a12 - l20 * l10) / l11
     l31 = (a13 - l30 * l10) / l11
-    l22 = np.sqrt(np.maximum(a22 - l20 * l20 - l21 * l21, tiny))
+    l22 = sqrt(floor(a22 - l20 * l20 - l21 * l21, tiny))
     l32 = (a23 - l30 * l20 - l31 * l21) / l22
-    l33 = np.sqrt(np.maximum(a33 - l30 * l30 - l31 * l31 - l32 * l32, tiny))
+    l33 = sqrt(floor(a33 - l30 * l30 - l31 * l31 - l32 * l32, tiny))
     return l00, l10, l20, l30, l11, l21, l31, l22, l32, l33
 
 
 def _chol4_solve(
-    lf: tuple[FloatArray, ...], b0: FloatArray, b1: FloatArray, b2: FloatArray, b3: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Solve ``L L^T x = b`` with the factor of :func:`_chol4`."""
+    lf: tuple[Any, ...], b0: Any, b1: Any, b2: Any, b3: Any
+) -> tuple[Any, Any, Any, Any]:
+    """Solve ``L L^T x = b`` with the factor of :func:`_chol4` (arrays or floats)."""
     l00, l10, l20, l30, l11, l21, l31, l22, l32, l33 = lf
     y0 = b0 / l00
     y1 = (b1 - l10 * y0) / l11
@@ -586,14 +582,102 @@ def _chol4_solve(
     return x0, x1, x2, x3
 
 
-def _rot_exp(r: _Rot, wx: FloatArray, wy: FloatArray, wz: FloatArray) -> _Rot:
-    """``R exp([w]x)`` (Rodrigues, series below 1e-6 rad), ``w`` ``(n, 1)`` rad."""
-    th2 = wx * wx + wy * wy + wz * wz
-    th = np.sqrt(th2)
-    small = th < 1e-6
-    ths = np.where(small, 1.0, th)
-    a = np.where(small, 1.0 - th2 / 6.0, np.sin(ths) / ths)
-    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / (ths * ths))
+def _gn_solve(
+    h: tuple[Any, ...],
+    b: tuple[Any, Any, Any, Any],
+    sums: tuple[Any, ...] | None,
+    r: tuple[Any, ...],
+    s: tuple[Any, Any, Any] | None,
+    info: bool,
+    zero: Any,
+    sqrt: Any = np.sqrt,
+    floor: Any = np.maximum,
+) -> tuple[tuple[Any, Any, Any, Any], tuple[Any, Any, Any] | None, tuple[Any, ...] | None]:
+    """The Gauss-Newton increment from the normal equations, arrays or floats alike (the
+    same operations in the same order, so :func:`_gn` and :func:`_gn1` agree to the bit).
+
+    ``h`` the rotation/er block ``(h00, h01, h02, h03, h11, h12, h13, h22, h23, h33)``, ``b``
+    the gradient; with the shoulder free (``s`` given), ``sums`` the sensor sums of the model
+    and the residual ``(mx, my, mz, gx, gz, ex, ey, ez)``: the shoulder block is 4 I and is
+    eliminated in closed form. Returns the increment ``(x0, x1, x2, x3)``, the new centre
+    and, with ``info``, the centre's information (body axes, see :func:`_gn`)."""
+    h00, h01, h02, h03, h11, h12, h13, h22, h23, h33 = h
+    b0, b1, b2, b3 = b
+    if s is None or sums is None:
+        lf = _chol4(h00, h01, h02, h03, h11, h12, h13, h22, h23, h33, sqrt, floor)
+        return _chol4_solve(lf, -b0, -b1, -b2, -b3), None, None
+    # the shoulder block is 4 I: eliminate it (rows of H_xs: [M]x and (Gx, 0, Gz))
+    mx_, my_, mz_, gx_, gz_, ex_, ey_, ez_ = sums
+    lf = _chol4(
+        h00 - 0.25 * (mz_ * mz_ + my_ * my_),
+        h01 + 0.25 * (my_ * mx_),
+        h02 + 0.25 * (mz_ * mx_),
+        h03 - 0.25 * (my_ * gz_),
+        h11 - 0.25 * (mz_ * mz_ + mx_ * mx_),
+        h12 + 0.25 * (mz_ * my_),
+        h13 - 0.25 * (mz_ * gx_ - mx_ * gz_),
+        h22 - 0.25 * (my_ * my_ + mx_ * mx_),
+        h23 + 0.25 * (my_ * gx_),
+        h33 - 0.25 * (gx_ * gx_ + gz_ * gz_),
+        sqrt,
+        floor,
+    )
+    x0, x1, x2, x3 = _chol4_solve(
+        lf,
+        -(b0 - 0.25 * (my_ * ez_ - mz_ * ey_)),
+        -(b1 - 0.25 * (mz_ * ex_ - mx_ * ez_)),
+        -(b2 - 0.25 * (mx_ * ey_ - my_ * ex_)),
+        -(b3 - 0.25 * (gx_ * ex_ + gz_ * ez_)),
+    )
+    # shoulder increment (upper-arm frame): -(E + H_sx x) / 4
+    dx = -0.25 * (ex_ + mz_ * x1 - my_ * x2 + gx_ * x3)
+    dy = -0.25 * (ey_ - mz_ * x0 + mx_ * x2)
+    dz = -0.25 * (ez_ + my_ * x0 - mx_ * x1 + gz_ * x3)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+    s_new = (
+        s[0] + (r00 * dx + r01 * dy + r02 * dz),
+        s[1] + (r10 * dx + r11 * dy + r12 * dz),
+        s[2] + (r20 * dx + r21 * dy + r22 * dz),
+    )
+    out_info: tuple[Any, ...] | None = None
+    if info:
+        # 4 I - H_sx H_xx^-1 H_xs, with H_xx the rotation/er block alone
+        lx = _chol4(h00, h01, h02, h03, h11, h12, h13, h22, h23, h33, sqrt, floor)
+        ya = _chol4_solve(lx, zero, mz_, -my_ + zero, gx_)  # column x of H_xs
+        yb = _chol4_solve(lx, -mz_, zero, mx_, zero)  # column y
+        yc = _chol4_solve(lx, my_ + zero, -mx_, zero, gz_)  # column z
+        s00 = 4.0 - (mz_ * ya[1] - my_ * ya[2] + gx_ * ya[3])
+        s01 = -(mz_ * yb[1] - my_ * yb[2] + gx_ * yb[3])
+        s02 = -(mz_ * yc[1] - my_ * yc[2] + gx_ * yc[3])
+        s11 = 4.0 - (-mz_ * yb[0] + mx_ * yb[2])
+        s12 = -(-mz_ * yc[0] + mx_ * yc[2])
+        s22 = 4.0 - (my_ * yc[0] - mx_ * yc[1] + gz_ * yc[3])
+        # body axes: R S R^T
+        t00 = r00 * s00 + r01 * s01 + r02 * s02
+        t01 = r00 * s01 + r01 * s11 + r02 * s12
+        t02 = r00 * s02 + r01 * s12 + r02 * s22
+        t10 = r10 * s00 + r11 * s01 + r12 * s02
+        t11 = r10 * s01 + r11 * s11 + r12 * s12
+        t12 = r10 * s02 + r11 * s12 + r12 * s22
+        t20 = r20 * s00 + r21 * s01 + r22 * s02
+        t21 = r20 * s01 + r21 * s11 + r22 * s12
+        t22 = r20 * s02 + r21 * s12 + r22 * s22
+        out_info = (
+            t00 * r00 + t01 * r01 + t02 * r02,
+            t00 * r10 + t01 * r11 + t02 * r12,
+            t00 * r20 + t01 * r21 + t02 * r22,
+            t10 * r10 + t11 * r11 + t12 * r12,
+            t10 * r20 + t11 * r21 + t12 * r22,
+            t20 * r20 + t21 * r21 + t22 * r22,
+        )
+    return (x0, x1, x2, x3), s_new, out_info
+
+
+def _rodrigues(
+    r: tuple[Any, ...], a: Any, b: Any, th2: Any, wx: Any, wy: Any, wz: Any
+) -> tuple[Any, ...]:
+    """``R exp([w]x)`` from the Rodrigues coefficients ``a = sin(th)/th``,
+    ``b = (1 - cos(th))/th^2`` and ``th2 = |w|^2``; arrays or floats alike (the same bits)."""
     d = 1.0 - b * th2
     bxy, bxz, byz = b * wx * wy, b * wx * wz, b * wy * wz
     ax, ay, az = a * wx, a * wy, a * wz
@@ -612,6 +696,17 @@ def _rot_exp(r: _Rot, wx: FloatArray, wy: FloatArray, wz: FloatArray) -> _Rot:
         r20 * e01 + r21 * e11 + r22 * e21,
         r20 * e02 + r21 * e12 + r22 * e22,
     )
+
+
+def _rot_exp(r: _Rot, wx: FloatArray, wy: FloatArray, wz: FloatArray) -> _Rot:
+    """``R exp([w]x)`` (Rodrigues, series below 1e-6 rad), ``w`` ``(n, 1)`` rad."""
+    th2 = wx * wx + wy * wy + wz * wz
+    th = np.sqrt(th2)
+    small = th < 1e-6
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th2 / 6.0, np.sin(ths) / ths)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / (ths * ths))
+    return _rodrigues(r, a, b, th2, wx, wy, wz)
 
 
 def _gn(
@@ -646,76 +741,18 @@ def _gn(
     b1 = _s4(mz * ex - mx * ez)
     b2 = _s4(mx * ey - my * ex)
     b3 = _s4(gx * ex + gz * ez)
-    out_info: tuple[FloatArray, ...] | None = None
-    if s is None:
-        lf = _chol4(h00, h01, h02, h03, h11, h12, h13, h22, h23, h33)
-        x0, x1, x2, x3 = _chol4_solve(lf, -b0, -b1, -b2, -b3)
-        s_new = None
-    else:
-        # the shoulder block is 4 I: eliminate it (rows of H_xs: [M]x and (Gx, 0, Gz))
-        mx_, my_, mz_ = _s4(mx), arm.my_sum, _s4(mz)
-        gx_, gz_ = _s4(gx), _s4(gz)
-        ex_, ey_, ez_ = _s4(ex), _s4(ey), _s4(ez)
-        lf = _chol4(
-            h00 - 0.25 * (mz_ * mz_ + my_ * my_),
-            h01 + 0.25 * (my_ * mx_),
-            h02 + 0.25 * (mz_ * mx_),
-            h03 - 0.25 * (my_ * gz_),
-            h11 - 0.25 * (mz_ * mz_ + mx_ * mx_),
-            h12 + 0.25 * (mz_ * my_),
-            h13 - 0.25 * (mz_ * gx_ - mx_ * gz_),
-            h22 - 0.25 * (my_ * my_ + mx_ * mx_),
-            h23 + 0.25 * (my_ * gx_),
-            h33 - 0.25 * (gx_ * gx_ + gz_ * gz_),
-        )
-        x0, x1, x2, x3 = _chol4_solve(
-            lf,
-            -(b0 - 0.25 * (my_ * ez_ - mz_ * ey_)),
-            -(b1 - 0.25 * (mz_ * ex_ - mx_ * ez_)),
-            -(b2 - 0.25 * (mx_ * ey_ - my_ * ex_)),
-            -(b3 - 0.25 * (gx_ * ex_ + gz_ * ez_)),
-        )
-        # shoulder increment (upper-arm frame): -(E + H_sx x) / 4
-        dx = -0.25 * (ex_ + mz_ * x1 - my_ * x2 + gx_ * x3)
-        dy = -0.25 * (ey_ - mz_ * x0 + mx_ * x2)
-        dz = -0.25 * (ez_ + my_ * x0 - mx_ * x1 + gz_ * x3)
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
-        s_new = (
-            s[0] + (r00 * dx + r01 * dy + r02 * dz),
-            s[1] + (r10 * dx + r11 * dy + r12 * dz),
-            s[2] + (r20 * dx + r21 * dy + r22 * dz),
-        )
-        if info:
-            # 4 I - H_sx H_xx^-1 H_xs, with H_xx the rotation/er block alone
-            lx = _chol4(h00, h01, h02, h03, h11, h12, h13, h22, h23, h33)
-            zero = np.zeros_like(mx_)
-            ya = _chol4_solve(lx, zero, mz_, -my_ + zero, gx_)  # column x of H_xs
-            yb = _chol4_solve(lx, -mz_, zero, mx_, zero)  # column y
-            yc = _chol4_solve(lx, my_ + zero, -mx_, zero, gz_)  # column z
-            s00 = 4.0 - (mz_ * ya[1] - my_ * ya[2] + gx_ * ya[3])
-            s01 = -(mz_ * yb[1] - my_ * yb[2] + gx_ * yb[3])
-            s02 = -(mz_ * yc[1] - my_ * yc[2] + gx_ * yc[3])
-            s11 = 4.0 - (-mz_ * yb[0] + mx_ * yb[2])
-            s12 = -(-mz_ * yc[0] + mx_ * yc[2])
-            s22 = 4.0 - (my_ * yc[0] - mx_ * yc[1] + gz_ * yc[3])
-            # body axes: R S R^T
-            t00 = r00 * s00 + r01 * s01 + r02 * s02
-            t01 = r00 * s01 + r01 * s11 + r02 * s12
-            t02 = r00 * s02 + r01 * s12 + r02 * s22
-            t10 = r10 * s00 + r11 * s01 + r12 * s02
-            t11 = r10 * s01 + r11 * s11 + r12 * s12
-            t12 = r10 * s02 + r11 * s12 + r12 * s22
-            t20 = r20 * s00 + r21 * s01 + r22 * s02
-            t21 = r20 * s01 + r21 * s11 + r22 * s12
-            t22 = r20 * s02 + r21 * s12 + r22 * s22
-            out_info = (
-                t00 * r00 + t01 * r01 + t02 * r02,
-                t00 * r10 + t01 * r11 + t02 * r12,
-                t00 * r20 + t01 * r21 + t02 * r22,
-                t10 * r10 + t11 * r11 + t12 * r12,
-                t10 * r20 + t11 * r21 + t12 * r22,
-                t20 * r20 + t21 * r21 + t22 * r22,
-            )
+    sums = None
+    if s is not None:
+        sums = (_s4(mx), arm.my_sum, _s4(mz), _s4(gx), _s4(gz), _s4(ex), _s4(ey), _s4(ez))
+    (x0, x1, x2, x3), s_new, out_info = _gn_solve(
+        (h00, h01, h02, h03, h11, h12, h13, h22, h23, h33),
+        (b0, b1, b2, b3),
+        sums,
+        r,
+        s,
+        info,
+        None if sums is None else np.zeros_like(sums[0]),
+    )
     return _rot_exp(r, x0, x1, x2), er + x3, s_new, out_info
 
 
@@ -823,39 +860,6 @@ def _model1(arm: _Arm, er: float) -> tuple[list[float], list[float], list[float]
     return mx, mz, gx, gz
 
 
-def _chol4_1(
-    a00: float, a01: float, a02: float, a03: float, a11: float,
-    a12: float, a13: float, a22: float, a23: float, a33: float,
-) -> tuple[float, ...]:  # fmt: skip
-    tiny = 1e-300
-    l00 = math.sqrt(max(a00, tiny))
-    l10 = a01 / l00
-    l20 = a02 / l00
-    l30 = a03 / l00
-    l11 = math.sqrt(max(a11 - l10 * l10, tiny))
-    l21 = (a12 - l20 * l10) / l11
-    l31 = (a13 - l30 * l10) / l11
-    l22 = math.sqrt(max(a22 - l20 * l20 - l21 * l21, tiny))
-    l32 = (a23 - l30 * l20 - l31 * l21) / l22
-    l33 = math.sqrt(max(a33 - l30 * l30 - l31 * l31 - l32 * l32, tiny))
-    return l00, l10, l20, l30, l11, l21, l31, l22, l32, l33
-
-
-def _chol4_solve1(
-    lf: tuple[float, ...], b0: float, b1: float, b2: float, b3: float
-) -> tuple[float, float, float, float]:
-    l00, l10, l20, l30, l11, l21, l31, l22, l32, l33 = lf
-    y0 = b0 / l00
-    y1 = (b1 - l10 * y0) / l11
-    y2 = (b2 - l20 * y0 - l21 * y1) / l22
-    y3 = (b3 - l30 * y0 - l31 * y1 - l32 * y2) / l33
-    x3 = y3 / l33
-    x2 = (y2 - l32 * x3) / l22
-    x1 = (y1 - l21 * x2 - l31 * x3) / l11
-    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3) / l00
-    return x0, x1, x2, x3
-
-
 def _rot_exp1(r: tuple[float, ...], wx: float, wy: float, wz: float) -> tuple[float, ...]:
     th2 = wx * wx + wy * wy + wz * wz
     th = math.sqrt(th2)
@@ -865,24 +869,7 @@ def _rot_exp1(r: tuple[float, ...], wx: float, wy: float, wz: float) -> tuple[fl
     else:
         a = math.sin(th) / th
         b = (1.0 - math.cos(th)) / (th * th)
-    d = 1.0 - b * th2
-    bxy, bxz, byz = b * wx * wy, b * wx * wz, b * wy * wz
-    ax, ay, az = a * wx, a * wy, a * wz
-    e00, e01, e02 = d + b * wx * wx, bxy - az, bxz + ay
-    e10, e11, e12 = bxy + az, d + b * wy * wy, byz - ax
-    e20, e21, e22 = bxz - ay, byz + ax, d + b * wz * wz
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
-    return (
-        r00 * e00 + r01 * e10 + r02 * e20,
-        r00 * e01 + r01 * e11 + r02 * e21,
-        r00 * e02 + r01 * e12 + r02 * e22,
-        r10 * e00 + r11 * e10 + r12 * e20,
-        r10 * e01 + r11 * e11 + r12 * e21,
-        r10 * e02 + r11 * e12 + r12 * e22,
-        r20 * e00 + r21 * e10 + r22 * e20,
-        r20 * e01 + r21 * e11 + r22 * e21,
-        r20 * e02 + r21 * e12 + r22 * e22,
-    )
+    return _rodrigues(r, a, b, th2, wx, wy, wz)
 
 
 def _s4_1(v: list[float]) -> float:
@@ -974,74 +961,29 @@ def _gn1(
         + (gx2 * ex2 + gz2 * ez2)
         + (gx3 * ex3 + gz3 * ez3)
     )
-    out_info: tuple[float, ...] | None = None
-    if s is None:
-        lf = _chol4_1(h00, h01, h02, h03, h11, h12, h13, h22, h23, h33)
-        x0, x1, x2, x3 = _chol4_solve1(lf, -b0, -b1, -b2, -b3)
-        s_new = None
-    else:
-        mx_, my_, mz_ = (mx0) + (mx1) + (mx2) + (mx3), arm.my_sum, (mz0) + (mz1) + (mz2) + (mz3)
-        gx_, gz_ = (gx0) + (gx1) + (gx2) + (gx3), (gz0) + (gz1) + (gz2) + (gz3)
-        ex_, ey_, ez_ = (
+    sums = None
+    if s is not None:
+        sums = (
+            (mx0) + (mx1) + (mx2) + (mx3),
+            arm.my_sum,
+            (mz0) + (mz1) + (mz2) + (mz3),
+            (gx0) + (gx1) + (gx2) + (gx3),
+            (gz0) + (gz1) + (gz2) + (gz3),
             (ex0) + (ex1) + (ex2) + (ex3),
             (ey0) + (ey1) + (ey2) + (ey3),
             (ez0) + (ez1) + (ez2) + (ez3),
         )
-        lf = _chol4_1(
-            h00 - 0.25 * (mz_ * mz_ + my_ * my_),
-            h01 + 0.25 * (my_ * mx_),
-            h02 + 0.25 * (mz_ * mx_),
-            h03 - 0.25 * (my_ * gz_),
-            h11 - 0.25 * (mz_ * mz_ + mx_ * mx_),
-            h12 + 0.25 * (mz_ * my_),
-            h13 - 0.25 * (mz_ * gx_ - mx_ * gz_),
-            h22 - 0.25 * (my_ * my_ + mx_ * mx_),
-            h23 + 0.25 * (my_ * gx_),
-            h33 - 0.25 * (gx_ * gx_ + gz_ * gz_),
-        )
-        x0, x1, x2, x3 = _chol4_solve1(
-            lf,
-            -(b0 - 0.25 * (my_ * ez_ - mz_ * ey_)),
-            -(b1 - 0.25 * (mz_ * ex_ - mx_ * ez_)),
-            -(b2 - 0.25 * (mx_ * ey_ - my_ * ex_)),
-            -(b3 - 0.25 * (gx_ * ex_ + gz_ * ez_)),
-        )
-        dx = -0.25 * (ex_ + mz_ * x1 - my_ * x2 + gx_ * x3)
-        dy = -0.25 * (ey_ - mz_ * x0 + mx_ * x2)
-        dz = -0.25 * (ez_ + my_ * x0 - mx_ * x1 + gz_ * x3)
-        s_new = (
-            s[0] + (r00 * dx + r01 * dy + r02 * dz),
-            s[1] + (r10 * dx + r11 * dy + r12 * dz),
-            s[2] + (r20 * dx + r21 * dy + r22 * dz),
-        )
-        if info:
-            lx = _chol4_1(h00, h01, h02, h03, h11, h12, h13, h22, h23, h33)
-            ya = _chol4_solve1(lx, 0.0, mz_, -my_ + 0.0, gx_)
-            yb = _chol4_solve1(lx, -mz_, 0.0, mx_, 0.0)
-            yc = _chol4_solve1(lx, my_ + 0.0, -mx_, 0.0, gz_)
-            s00 = 4.0 - (mz_ * ya[1] - my_ * ya[2] + gx_ * ya[3])
-            s01 = -(mz_ * yb[1] - my_ * yb[2] + gx_ * yb[3])
-            s02 = -(mz_ * yc[1] - my_ * yc[2] + gx_ * yc[3])
-            s11 = 4.0 - (-mz_ * yb[0] + mx_ * yb[2])
-            s12 = -(-mz_ * yc[0] + mx_ * yc[2])
-            s22 = 4.0 - (my_ * yc[0] - mx_ * yc[1] + gz_ * yc[3])
-            t00 = r00 * s00 + r01 * s01 + r02 * s02
-            t01 = r00 * s01 + r01 * s11 + r02 * s12
-            t02 = r00 * s02 + r01 * s12 + r02 * s22
-            t10 = r10 * s00 + r11 * s01 + r12 * s02
-            t11 = r10 * s01 + r11 * s11 + r12 * s12
-            t12 = r10 * s02 + r11 * s12 + r12 * s22
-            t20 = r20 * s00 + r21 * s01 + r22 * s02
-            t21 = r20 * s01 + r21 * s11 + r22 * s12
-            t22 = r20 * s02 + r21 * s12 + r22 * s22
-            out_info = (
-                t00 * r00 + t01 * r01 + t02 * r02,
-                t00 * r10 + t01 * r11 + t02 * r12,
-                t00 * r20 + t01 * r21 + t02 * r22,
-                t10 * r10 + t11 * r11 + t12 * r12,
-                t10 * r20 + t11 * r21 + t12 * r22,
-                t20 * r20 + t21 * r21 + t22 * r22,
-            )
+    (x0, x1, x2, x3), s_new, out_info = _gn_solve(
+        (h00, h01, h02, h03, h11, h12, h13, h22, h23, h33),
+        (b0, b1, b2, b3),
+        sums,
+        r,
+        s,
+        info,
+        0.0,
+        math.sqrt,
+        max,
+    )
     return _rot_exp1(r, x0, x1, x2), er + x3, s_new, out_info
 
 
@@ -1313,14 +1255,13 @@ class IKSolver:
     ``calibration`` fixes the arm, the shoulder centre at the start and the body axes. State:
     the shoulder filter at the start of the current block (``block_variance_`` cm^2 as the
     upper triangle ``(xx, xy, xz, yy, yz, zz)``, ``block_shoulder_`` in body axes,
-    ``block_t_``), the information gathered since (``block_sum_``), the frame count, the
-    last filtered centre ``shoulder_`` and the last sfe (for singular poses). Feeding frames
+    ``block_t_``), the information gathered since (``block_sum_``), the frame count and the
+    last sfe (for singular poses); each frame's filtered centre is in its result. Feeding frames
     whole, in chunks or one at a time gives identical results; so does solving several
     solvers' frames in one call (:func:`solve_many`).
     """
 
     calibration: Calibration
-    shoulder_: FloatArray = field(init=False, repr=False)
     block_variance_: tuple[float, ...] = field(init=False, repr=False)
     block_shoulder_: tuple[float, float, float] = field(init=False, repr=False)
     block_t_: float | None = field(init=False, repr=False)
@@ -1343,7 +1284,6 @@ class IKSolver:
 
     def reset(self) -> None:
         """Back to the state right after construction."""
-        self.shoulder_ = np.array(self._s0)
         v0 = float(self.calibration.tracking.initial_sd_cm) ** 2
         self.block_variance_ = (v0, 0.0, 0.0, v0, 0.0, v0)
         self.block_shoulder_ = self._s0
@@ -1404,7 +1344,6 @@ class IKSolver:
             self.block_sum_ = (0.0,) * 9
         else:
             self.block_sum_ = acc
-        self.shoulder_ = np.array(s)
         return s
 
     def _filter_chunk(
@@ -1466,9 +1405,7 @@ class IKSolver:
         self.block_variance_, self.block_shoulder_, self.block_t_ = p_b, s_b, t_b
         self.frames_ += n
         self.block_sum_ = (0.0,) * 9 if self.frames_ % m == 0 else tuple(acc[n - 1].tolist())
-        out = np.stack([sx, sy, sz], axis=1)
-        self.shoulder_ = out[n - 1].copy()
-        return out
+        return np.stack([sx, sy, sz], axis=1)
 
     def _solve_one(self, p_tr: FloatArray, tt: FloatArray | None) -> IKResult:
         """One frame with shoulder tracking: the operations of :func:`solve_many` on Python
