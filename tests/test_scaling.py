@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -20,6 +19,7 @@ from typing import Any
 
 import pytest
 from conftest import Mosquitto, wait_until
+from service_support import Proc
 
 from streamprim.messages import SegmentMessage
 
@@ -149,61 +149,18 @@ def test_shared_subscription_consumers_get_every_segment_exactly_once(
             c.close()
 
 
-class ListenProcess:
-    """``streamprim listen --share GROUP --json`` as a subprocess, its lines collected."""
-
-    def __init__(self, url: str, group: str, env: dict[str, str]) -> None:
-        self.proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "streamprim",
-                "listen",
-                "--broker",
-                url,
-                "--share",
-                group,
-                "--json",
-                "--no-status",
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
-        )
-        self.lines: list[str] = []
-        self.log: list[str] = []
-        self.subscribed = threading.Event()
-        self._threads = [
-            threading.Thread(target=self._read, args=(self.proc.stdout, self.lines), daemon=True),
-            threading.Thread(target=self._read, args=(self.proc.stderr, self.log), daemon=True),
-        ]
-        for t in self._threads:
-            t.start()
-
-    def _read(self, stream: Any, into: list[str]) -> None:
-        for line in stream:
-            into.append(line)
-            if "subscribed to" in line:
-                self.subscribed.set()
-
-    def stop(self) -> int:
-        self.proc.send_signal(signal.SIGINT)
-        rc = self.proc.wait(timeout=20)
-        for t in self._threads:
-            t.join(5)
-        return rc
-
-
 def test_listen_share_splits_the_segments_between_listeners(
     mosquitto: Mosquitto, recordings: list[Path]
 ) -> None:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     env.pop("STREAMPRIM_CONFIG", None)
-    listeners = [ListenProcess(mosquitto.url, "viewers", env) for _ in range(2)]
+    listeners = [
+        Proc("listen", "--broker", mosquitto.url, "--share", "viewers", "--json", "--no-status")
+        for _ in range(2)
+    ]
     try:
         for li in listeners:
-            assert li.subscribed.wait(20), "".join(li.log)
+            wait_until(lambda li=li: "subscribed to" in li.stderr, 20, "listen to subscribe")
         r = subprocess.run(
             [
                 sys.executable,
