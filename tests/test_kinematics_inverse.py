@@ -369,15 +369,29 @@ def test_unobservable_lengths_follow_the_default_placement() -> None:
     assert (offs[3, 2] - arm.forearm_cm) / FINGER_SENSOR_FRACTION == pytest.approx(arm.hand_cm)
 
 
+@pytest.fixture(params=["compiled", "numpy"])
+def ik_impl(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Each test that takes it runs on the compiled solve and on the numpy one (what runs
+    where numba cannot be imported)."""
+    import importlib
+
+    inv = importlib.import_module("streamprim.kinematics.inverse")
+    if request.param == "numpy":
+        monkeypatch.setattr(inv, "_KERNEL", None)
+        monkeypatch.setattr(inv, "_KERNEL_TRIED", True)
+    else:
+        assert inv._kernel() is not None, "numba is a dependency: the compiled solve must load"
+    return str(request.param)
+
+
 @pytest.mark.parametrize("with_t", [True, False])
 @pytest.mark.parametrize("tracked", [True, False])
 def test_solver_gives_the_same_bits_whole_in_chunks_and_frame_by_frame(
-    with_t: bool, tracked: bool
+    with_t: bool, tracked: bool, ik_impl: str
 ) -> None:
-    """One frame per call takes its own path (plain floats); chunks cut across the shoulder
-    filter's blocks. Both give exactly the whole-stream result, also with a subject turned
-    away from the transmitter's axes, a gap in the times and a glitch frame that is solved
-    afresh."""
+    """Chunks cut across the shoulder filter's blocks, down to one frame per call: all give
+    exactly the whole-stream result, also with a subject turned away from the transmitter's
+    axes, a gap in the times and a glitch frame that is solved afresh."""
     rng = np.random.default_rng(11)
     angles = smooth_motion(rng, 6.0)
     n = angles.shape[0]
@@ -414,11 +428,10 @@ def test_solver_gives_the_same_bits_whole_in_chunks_and_frame_by_frame(
         assert np.array_equal(np.concatenate([p.residual_cm for p in parts]), whole.residual_cm)
 
 
-def test_solving_several_trackers_at_once_gives_each_its_own_bits() -> None:
+def test_solving_several_trackers_at_once_gives_each_its_own_bits(ik_impl: str) -> None:
     """The live daemon solves the frames of all its trackers in one call: each tracker (its
     own arm, body axes, shoulder, noise; one frame or several per call, sometimes none)
-    gets exactly what solving it alone gives, including a glitch frame solved afresh, both
-    when the call solves the frames one by one and as one vectorised pass."""
+    gets exactly what solving it alone gives, including a glitch frame solved afresh."""
     from streamprim.kinematics.inverse import solve_many
 
     rng = np.random.default_rng(5)
@@ -463,3 +476,62 @@ def test_solving_several_trackers_at_once_gives_each_its_own_bits() -> None:
         assert np.array_equal(np.concatenate([r.angles for r in got[k]]), ref.angles)
         assert np.array_equal(np.concatenate([r.shoulder_cm for r in got[k]]), ref.shoulder_cm)
         assert np.array_equal(np.concatenate([r.residual_cm for r in got[k]]), ref.residual_cm)
+
+
+def _solve_both(calib: Calibration, sensors: np.ndarray, t: np.ndarray | None) -> list:
+    import importlib
+
+    inv = importlib.import_module("streamprim.kinematics.inverse")
+    kern = inv._kernel()
+    assert kern is not None
+    p = np.ascontiguousarray(sensors, dtype=np.float64)
+    a = inv._solve_compiled(kern, [(IKSolver(calib), p, t)], p)[0]
+    b = inv._solve_vectorised([(IKSolver(calib), p, t)], p)[0]
+    return [a, b]
+
+
+@pytest.mark.parametrize(("subject", "stimulus"), [(1, 3), (2, 9), (4, 16), (6, 16)])
+def test_compiled_solve_gives_the_numpy_solve_bit_for_bit(subject: int, stimulus: int) -> None:
+    """The compiled per-frame solve is the numpy solver's twin: on corpus recordings
+    (self-calibrated: noise, glitches, drift; with another subject's calibration: most
+    frames retried) every angle, centre and residual is the same to the bit."""
+    from streamprim.corpus import generate_item
+    from streamprim.stages.ik import OnlineIK, recording_ik
+
+    item = generate_item(subject, stimulus, seed=0)
+    _, calib = recording_ik(item.recording)
+    frames = item.recording.frames()
+    sensors = OnlineIK(calib)._align(frames)
+    got, ref = _solve_both(calib, sensors, frames.t)
+    for name in ("angles", "shoulder_cm", "residual_cm"):
+        assert np.array_equal(getattr(got, name), getattr(ref, name)), name
+    # another subject's calibration: most frames take both retries (measure, final fit)
+    _, other = recording_ik(generate_item(subject % 8 + 1, stimulus, seed=0).recording)
+    got, ref = _solve_both(other, sensors, frames.t)
+    assert np.mean(ref.residual_cm > 1.0) > 0.5
+    for name in ("angles", "shoulder_cm", "residual_cm"):
+        assert np.array_equal(getattr(got, name), getattr(ref, name)), name
+    # and with shoulder tracking off
+    fixed = Calibration(calib.shoulder_cm, calib.anthropometry, tracking=FIXED)
+    got, ref = _solve_both(fixed, sensors, None)
+    assert np.array_equal(got.angles, ref.angles)
+    assert np.array_equal(got.residual_cm, ref.residual_cm)
+
+
+def test_compiled_solve_holds_sfe_through_a_singular_pose_as_numpy_does() -> None:
+    """Frames straight out to the side (saa = 90): the singular-pose hold is the same."""
+    anth = Anthropometry.from_lengths(30.0, 26.0, 18.0)
+    n = 40
+    a = np.zeros((n, 4))
+    a[:, 0] = np.linspace(10.0, 40.0, n)
+    a[:, 1] = np.concatenate(
+        [np.linspace(60.0, 90.0, 20), np.full(10, 90.0), np.linspace(90, 70, 10)]
+    )
+    a[:, 2] = np.linspace(-20.0, 20.0, n)
+    a[:, 3] = 45.0
+    sensors = forward(a, anth).sensors
+    calib = Calibration((0.0, 0.0, 0.0), anth)
+    got, ref = _solve_both(calib, sensors, None)
+    assert np.array_equal(got.angles, ref.angles)
+    # the held frames really are singular and held
+    assert np.any(np.abs(got.angles[:, 1]) == 90.0)

@@ -103,11 +103,6 @@ RETRY_RESIDUAL_CM = 1.0
 """A frame whose final fit is worse than this (RMS, cm) is solved again from a fresh
 closed-form start about the filtered shoulder, and the better fit is kept."""
 
-VECTOR_MIN_FRAMES = 10
-"""Fewer single frames than this (of as many trackers) are solved one by one on Python
-floats (about 0.13 ms each), more as one vectorised pass (about 1 ms for the pass, plus
-0.02 ms a frame): the same bits either way."""
-
 FRESH_ITERATIONS = 4
 """Gauss-Newton iterations from the closed-form start about a known centre: a retried
 frame, and every frame when shoulder tracking is off."""
@@ -594,7 +589,7 @@ def _gn_solve(
     floor: Any = np.maximum,
 ) -> tuple[tuple[Any, Any, Any, Any], tuple[Any, Any, Any] | None, tuple[Any, ...] | None]:
     """The Gauss-Newton increment from the normal equations, arrays or floats alike (the
-    same operations in the same order, so :func:`_gn` and :func:`_gn1` agree to the bit).
+    same operations in the same order).
 
     ``h`` the rotation/er block ``(h00, h01, h02, h03, h11, h12, h13, h22, h23, h33)``, ``b``
     the gradient; with the shoulder free (``s`` given), ``sums`` the sensor sums of the model
@@ -838,205 +833,6 @@ def _solve_soa(arm: _Arm, geom: ArmGeometry, p: _Vec, iterations: int) -> tuple[
 
 
 # --------------------------------------------------------------------------------------------
-# one frame (the live case): the same operations as the component algebra above, in the
-# same order, on Python floats (IEEE double like numpy's elementwise loops; math.sin,
-# math.cos and math.sqrt give numpy's values), so the result is bit for bit the same
-
-
-def _model1(arm: _Arm, er: float) -> tuple[list[float], list[float], list[float], list[float]]:
-    c = math.cos(er)
-    s = math.sin(er)
-    mx = [arm.o1[0]]
-    mz = [arm.o1[2]]
-    gx = [0.0]
-    gz = [0.0]
-    for ox, oz in arm.xz:
-        t1 = c * ox + s * oz
-        t2 = c * oz - s * ox
-        mx.append(t1)
-        mz.append(t2 + arm.upper)
-        gx.append(t2)
-        gz.append(-t1)
-    return mx, mz, gx, gz
-
-
-def _rot_exp1(r: tuple[float, ...], wx: float, wy: float, wz: float) -> tuple[float, ...]:
-    th2 = wx * wx + wy * wy + wz * wz
-    th = math.sqrt(th2)
-    if th < 1e-6:
-        a = 1.0 - th2 / 6.0
-        b = 0.5 - th2 / 24.0
-    else:
-        a = math.sin(th) / th
-        b = (1.0 - math.cos(th)) / (th * th)
-    return _rodrigues(r, a, b, th2, wx, wy, wz)
-
-
-def _s4_1(v: list[float]) -> float:
-    return v[0] + v[1] + v[2] + v[3]
-
-
-def _gn1(
-    arm: _Arm,
-    p: tuple[list[float], list[float], list[float]],
-    r: tuple[float, ...],
-    er: float,
-    s: tuple[float, float, float] | None,
-    info: bool = False,
-) -> tuple[tuple[float, ...], float, tuple[float, float, float] | None, tuple[float, ...] | None]:
-    """:func:`_gn` for one frame (written out per sensor: sums in the order of :func:`_s4`)."""
-    mx, mz, gx, gz = _model1(arm, er)
-    mx0, mx1, mx2, mx3 = mx
-    mz0, mz1, mz2, mz3 = mz
-    gx0, gx1, gx2, gx3 = gx
-    gz0, gz1, gz2, gz3 = gz
-    my0, my1, my2, my3 = arm.my_l
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
-    px, py, pz = p
-    if s is not None:
-        s0, s1, s2 = s
-        px = [v - s0 for v in px]
-        py = [v - s1 for v in py]
-        pz = [v - s2 for v in pz]
-    px0, px1, px2, px3 = px
-    py0, py1, py2, py3 = py
-    pz0, pz1, pz2, pz3 = pz
-    ex0 = mx0 - (r00 * px0 + r10 * py0 + r20 * pz0)
-    ey0 = my0 - (r01 * px0 + r11 * py0 + r21 * pz0)
-    ez0 = mz0 - (r02 * px0 + r12 * py0 + r22 * pz0)
-    mxx0, myy0, mzz0 = mx0 * mx0, my0 * my0, mz0 * mz0
-    ex1 = mx1 - (r00 * px1 + r10 * py1 + r20 * pz1)
-    ey1 = my1 - (r01 * px1 + r11 * py1 + r21 * pz1)
-    ez1 = mz1 - (r02 * px1 + r12 * py1 + r22 * pz1)
-    mxx1, myy1, mzz1 = mx1 * mx1, my1 * my1, mz1 * mz1
-    ex2 = mx2 - (r00 * px2 + r10 * py2 + r20 * pz2)
-    ey2 = my2 - (r01 * px2 + r11 * py2 + r21 * pz2)
-    ez2 = mz2 - (r02 * px2 + r12 * py2 + r22 * pz2)
-    mxx2, myy2, mzz2 = mx2 * mx2, my2 * my2, mz2 * mz2
-    ex3 = mx3 - (r00 * px3 + r10 * py3 + r20 * pz3)
-    ey3 = my3 - (r01 * px3 + r11 * py3 + r21 * pz3)
-    ez3 = mz3 - (r02 * px3 + r12 * py3 + r22 * pz3)
-    mxx3, myy3, mzz3 = mx3 * mx3, my3 * my3, mz3 * mz3
-    h00 = (myy0 + mzz0) + (myy1 + mzz1) + (myy2 + mzz2) + (myy3 + mzz3)
-    h11 = (mxx0 + mzz0) + (mxx1 + mzz1) + (mxx2 + mzz2) + (mxx3 + mzz3)
-    h22 = (mxx0 + myy0) + (mxx1 + myy1) + (mxx2 + myy2) + (mxx3 + myy3)
-    h01 = -((mx0 * my0) + (mx1 * my1) + (mx2 * my2) + (mx3 * my3))
-    h02 = -((mx0 * mz0) + (mx1 * mz1) + (mx2 * mz2) + (mx3 * mz3))
-    h12 = -((my0 * mz0) + (my1 * mz1) + (my2 * mz2) + (my3 * mz3))
-    h03 = (my0 * gz0) + (my1 * gz1) + (my2 * gz2) + (my3 * gz3)
-    h13 = (
-        (mz0 * gx0 - mx0 * gz0)
-        + (mz1 * gx1 - mx1 * gz1)
-        + (mz2 * gx2 - mx2 * gz2)
-        + (mz3 * gx3 - mx3 * gz3)
-    )
-    h23 = -((my0 * gx0) + (my1 * gx1) + (my2 * gx2) + (my3 * gx3))
-    h33 = (
-        (gx0 * gx0 + gz0 * gz0)
-        + (gx1 * gx1 + gz1 * gz1)
-        + (gx2 * gx2 + gz2 * gz2)
-        + (gx3 * gx3 + gz3 * gz3)
-    )
-    b0 = (
-        (my0 * ez0 - mz0 * ey0)
-        + (my1 * ez1 - mz1 * ey1)
-        + (my2 * ez2 - mz2 * ey2)
-        + (my3 * ez3 - mz3 * ey3)
-    )
-    b1 = (
-        (mz0 * ex0 - mx0 * ez0)
-        + (mz1 * ex1 - mx1 * ez1)
-        + (mz2 * ex2 - mx2 * ez2)
-        + (mz3 * ex3 - mx3 * ez3)
-    )
-    b2 = (
-        (mx0 * ey0 - my0 * ex0)
-        + (mx1 * ey1 - my1 * ex1)
-        + (mx2 * ey2 - my2 * ex2)
-        + (mx3 * ey3 - my3 * ex3)
-    )
-    b3 = (
-        (gx0 * ex0 + gz0 * ez0)
-        + (gx1 * ex1 + gz1 * ez1)
-        + (gx2 * ex2 + gz2 * ez2)
-        + (gx3 * ex3 + gz3 * ez3)
-    )
-    sums = None
-    if s is not None:
-        sums = (
-            (mx0) + (mx1) + (mx2) + (mx3),
-            arm.my_sum,
-            (mz0) + (mz1) + (mz2) + (mz3),
-            (gx0) + (gx1) + (gx2) + (gx3),
-            (gz0) + (gz1) + (gz2) + (gz3),
-            (ex0) + (ex1) + (ex2) + (ex3),
-            (ey0) + (ey1) + (ey2) + (ey3),
-            (ez0) + (ez1) + (ez2) + (ez3),
-        )
-    (x0, x1, x2, x3), s_new, out_info = _gn_solve(
-        (h00, h01, h02, h03, h11, h12, h13, h22, h23, h33),
-        (b0, b1, b2, b3),
-        sums,
-        r,
-        s,
-        info,
-        0.0,
-        math.sqrt,
-        max,
-    )
-    return _rot_exp1(r, x0, x1, x2), er + x3, s_new, out_info
-
-
-def _start1(
-    arm: _Arm, p: tuple[list[float], list[float], list[float]]
-) -> tuple[tuple[float, ...], float]:
-    """:func:`_start` for one frame (numpy's arccos, as there)."""
-    px, py, pz = p
-    d2 = [px[k] * px[k] + py[k] * py[k] + pz[k] * pz[k] for k in (1, 2, 3)]
-    beta = ((d2[0] + d2[1] + d2[2]) - arm.beta0) / (2.0 * arm.upper)
-    base = float(np.arccos(np.clip(np.array([beta / arm.rho]), -1.0, 1.0))[0])
-    my = arm.my_l
-    ep = _triad((_s4_1(px), _s4_1(py), _s4_1(pz)), (px[0], py[0], pz[0]), math.sqrt)
-    best: tuple[tuple[float, ...], float] | None = None
-    best_cost = math.nan
-    for sign in (1.0, -1.0):
-        er = sign * base - arm.phi
-        mx, mz, _, _ = _model1(arm, er)
-        em = _triad(
-            (_s4_1(mx), arm.my_sum, _s4_1(mz)), (arm.o1[0], arm.o1[1], arm.o1[2]), math.sqrt
-        )
-        rr = _triad_rotation(em, ep)
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rr
-        acc = []
-        for k in range(4):
-            e0 = mx[k] - (r00 * px[k] + r10 * py[k] + r20 * pz[k])
-            e1 = my[k] - (r01 * px[k] + r11 * py[k] + r21 * pz[k])
-            e2 = mz[k] - (r02 * px[k] + r12 * py[k] + r22 * pz[k])
-            acc.append(e0 * e0 + e1 * e1 + e2 * e2)
-        cost = _s4_1(acc)
-        if best is None or cost < best_cost:
-            best, best_cost = (tuple(rr), er), cost
-    assert best is not None
-    return best
-
-
-def _resid1(
-    arm: _Arm, p: tuple[list[float], list[float], list[float]], r: tuple[float, ...], er: float
-) -> float:
-    mx, mz, _, _ = _model1(arm, er)
-    my = arm.my_l
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
-    px, py, pz = p
-    acc = []
-    for k in range(4):
-        ex = mx[k] - (r00 * px[k] + r10 * py[k] + r20 * pz[k])
-        ey = my[k] - (r01 * px[k] + r11 * py[k] + r21 * pz[k])
-        ez = mz[k] - (r02 * px[k] + r12 * py[k] + r22 * pz[k])
-        acc.append(ex * ex + ey * ey + ez * ez)
-    return math.sqrt(_s4_1(acc) * 0.25)
-
-
-# --------------------------------------------------------------------------------------------
 # the stateful solver
 
 
@@ -1252,22 +1048,19 @@ def _check_sensors(sensors_cm: ArrayLike) -> FloatArray:
 class IKSolver:
     """Inverse kinematics for a stream of frames, with explicit state.
 
-    ``calibration`` fixes the arm, the shoulder centre at the start and the body axes. State:
-    the shoulder filter at the start of the current block (``block_variance_`` cm^2 as the
-    upper triangle ``(xx, xy, xz, yy, yz, zz)``, ``block_shoulder_`` in body axes,
-    ``block_t_``), the information gathered since (``block_sum_``), the frame count and the
-    last sfe (for singular poses); each frame's filtered centre is in its result. Feeding frames
-    whole, in chunks or one at a time gives identical results; so does solving several
-    solvers' frames in one call (:func:`solve_many`).
+    ``calibration`` fixes the arm, the shoulder centre at the start and the body axes. State
+    (one float row ``state_``, read by name through the properties below): the shoulder
+    filter at the start of the current block (``block_variance_`` cm^2 as the upper triangle
+    ``(xx, xy, xz, yy, yz, zz)``, ``block_shoulder_`` in body axes, ``block_t_``), the
+    information gathered since (``block_sum_``), the frame count (``frames_``); and the last
+    sfe (``last_sfe_``, for singular poses); each frame's filtered centre is in its result.
+    Feeding frames whole, in chunks or one at a time gives identical results; so does solving
+    several solvers' frames in one call (:func:`solve_many`).
     """
 
     calibration: Calibration
-    block_variance_: tuple[float, ...] = field(init=False, repr=False)
-    block_shoulder_: tuple[float, float, float] = field(init=False, repr=False)
-    block_t_: float | None = field(init=False, repr=False)
-    block_sum_: tuple[float, ...] = field(init=False, repr=False)
+    state_: FloatArray = field(init=False, repr=False)
     last_sfe_: float | None = field(init=False, repr=False)
-    frames_: int = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._geom = ArmGeometry.from_anthropometry(self.calibration.anthropometry)
@@ -1280,17 +1073,61 @@ class IKSolver:
         # what a batch needs per row (see _solve_tracked): the arm, the calibrated centre,
         # the noise variance and gate of the filter's weights, the body axes
         self._row = np.concatenate([self._arm.row, s0, [sd * sd, 3.0 * sd], self._body_l])
+        trk = self.calibration.tracking
+        self._q = np.array([float(trk.drift_cm_per_sqrt_s) ** 2])
+        self._tracked = np.array([bool(trk.enabled)])
         self.reset()
 
     def reset(self) -> None:
         """Back to the state right after construction."""
         v0 = float(self.calibration.tracking.initial_sd_cm) ** 2
-        self.block_variance_ = (v0, 0.0, 0.0, v0, 0.0, v0)
-        self.block_shoulder_ = self._s0
-        self.block_t_ = None
-        self.block_sum_ = (0.0,) * 9
+        # the layout of streamprim.kinematics.kernel.STATE: one row, so that the compiled
+        # solve advances it in place
+        self.state_ = np.array([v0, 0.0, 0.0, v0, 0.0, v0, *self._s0, math.nan, *([0.0] * 9), 0.0])
         self.last_sfe_ = None
-        self.frames_ = 0
+
+    # the state's parts, by name
+    @property
+    def block_variance_(self) -> tuple[float, ...]:
+        return tuple(self.state_[0:6].tolist())
+
+    @block_variance_.setter
+    def block_variance_(self, v: tuple[float, ...]) -> None:
+        self.state_[0:6] = v
+
+    @property
+    def block_shoulder_(self) -> tuple[float, float, float]:
+        a, b, c = self.state_[6:9].tolist()
+        return (a, b, c)
+
+    @block_shoulder_.setter
+    def block_shoulder_(self, v: tuple[float, float, float]) -> None:
+        self.state_[6:9] = v
+
+    @property
+    def block_t_(self) -> float | None:
+        t = float(self.state_[9])
+        return None if math.isnan(t) else t
+
+    @block_t_.setter
+    def block_t_(self, v: float | None) -> None:
+        self.state_[9] = math.nan if v is None else v
+
+    @property
+    def block_sum_(self) -> tuple[float, ...]:
+        return tuple(self.state_[10:19].tolist())
+
+    @block_sum_.setter
+    def block_sum_(self, v: tuple[float, ...]) -> None:
+        self.state_[10:19] = v
+
+    @property
+    def frames_(self) -> int:
+        return int(self.state_[19])
+
+    @frames_.setter
+    def frames_(self, v: int) -> None:
+        self.state_[19] = v
 
     def clone(self) -> IKSolver:
         """A fresh solver with the same calibration (state reset)."""
@@ -1320,31 +1157,6 @@ class IKSolver:
             rate = self.calibration.tracking.nominal_rate_hz
             return (self.frames_ + np.arange(n, dtype=np.float64)) / rate
         return tt
-
-    def _filter_one(
-        self, x: tuple[float, ...], z: tuple[float, float, float], t: float
-    ) -> tuple[float, float, float]:
-        """The shoulder filter for one frame (Python floats; the operations of
-        :meth:`_filter_chunk`): information ``x`` (see :func:`_weighted`) of the measured
-        centre ``z`` at time ``t``."""
-        s_b = self.block_shoulder_
-        dx, dy, dz = z[0] - s_b[0], z[1] - s_b[1], z[2] - s_b[2]
-        u = math.sqrt(dx * dx + dy * dy + dz * dz) / SHOULDER_GATE_CM
-        u2 = u * u
-        g = 1.0 / (1.0 + u2 * u2)
-        acc = tuple(a + v * g for a, v in zip(self.block_sum_, x, strict=True))
-        if self.block_t_ is None:
-            self.block_t_ = t
-        dt = t - self.block_t_
-        qdt = self.calibration.tracking.drift_cm_per_sqrt_s**2 * (dt if dt > 0.0 else 0.0)
-        pn, s = _kalman(self.block_variance_, s_b, qdt, acc)
-        self.frames_ += 1
-        if self.frames_ % FILTER_BLOCK_FRAMES == 0:
-            self.block_variance_, self.block_shoulder_, self.block_t_ = pn, s, t
-            self.block_sum_ = (0.0,) * 9
-        else:
-            self.block_sum_ = acc
-        return s
 
     def _filter_chunk(
         self, x: tuple[FloatArray, ...], z: tuple[FloatArray, ...], tt: FloatArray
@@ -1407,70 +1219,6 @@ class IKSolver:
         self.block_sum_ = (0.0,) * 9 if self.frames_ % m == 0 else tuple(acc[n - 1].tolist())
         return np.stack([sx, sy, sz], axis=1)
 
-    def _solve_one(self, p_tr: FloatArray, tt: FloatArray | None) -> IKResult:
-        """One frame with shoulder tracking: the operations of :func:`solve_many` on Python
-        floats (bit for bit the same result, a fraction of the cost)."""
-        arm = self._arm
-        b = self._body_l
-        qx, qy, qz = p_tr[0, :, 0].tolist(), p_tr[0, :, 1].tolist(), p_tr[0, :, 2].tolist()
-        k4 = range(4)
-        p = (
-            [b[0] * qx[k] + b[1] * qy[k] + b[2] * qz[k] for k in k4],
-            [b[3] * qx[k] + b[4] * qy[k] + b[5] * qz[k] for k in k4],
-            [b[6] * qx[k] + b[7] * qy[k] + b[8] * qz[k] for k in k4],
-        )
-        # the shoulder measurement, from the calibrated centre
-        b0, b1, b2 = self._s0
-        rel0 = ([v - b0 for v in p[0]], [v - b1 for v in p[1]], [v - b2 for v in p[2]])
-        r, er = _start1(arm, rel0)
-        for _ in range(INIT_ITERATIONS):
-            r, er, _, _ = _gn1(arm, rel0, r, er, None)
-        s_meas: tuple[float, float, float] = (b0, b1, b2)
-        info: tuple[float, ...] | None = None
-        for it in range(TRACK_ITERATIONS):
-            r, er, s_new, info = _gn1(arm, p, r, er, s_meas, info=it == TRACK_ITERATIONS - 1)
-            assert s_new is not None
-            s_meas = s_new
-        assert info is not None
-        m0, m1, m2 = s_meas
-        resid_m = _resid1(
-            arm, ([v - m0 for v in p[0]], [v - m1 for v in p[1]], [v - m2 for v in p[2]]), r, er
-        )
-        if resid_m > RETRY_MEASURE_CM:
-            pb: _Vec = (np.array([p[0]]), np.array([p[1]]), np.array([p[2]]))
-            r2, er2, s2, info2, res2 = _retry_measure(arm, pb)
-            if res2[0, 0] < resid_m:
-                r = tuple(float(v[0, 0]) for v in r2)
-                er = float(er2[0, 0])
-                s_meas = (float(s2[0][0, 0]), float(s2[1][0, 0]), float(s2[2][0, 0]))
-                info = tuple(float(v[0, 0]) for v in info2)
-                resid_m = float(res2[0, 0])
-        t = float(self._times(tt, 1)[0])
-        sd = float(self.calibration.tracking.sensor_noise_cm)
-        sx, sy, sz = self._filter_one(
-            _weighted(s_meas, info, resid_m, sd * sd, 3.0 * sd), s_meas, t
-        )
-        # the angles about the filtered centre
-        sh = np.array([[sx, sy, sz]])
-        rel = ([v - sx for v in p[0]], [v - sy for v in p[1]], [v - sz for v in p[2]])
-        for _ in range(FINAL_ITERATIONS):
-            r, er, _, _ = _gn1(arm, rel, r, er, None)
-        res = _resid1(arm, rel, r, er)
-        rm = np.array(r).reshape(1, 3, 3)
-        er_f = np.array([er])
-        resid = np.array([res])
-        if res > RETRY_RESIDUAL_CM:
-            pr: _Vec = (np.array([rel[0]]), np.array([rel[1]]), np.array([rel[2]]))
-            r2f, er2f = _solve_soa(arm, self._geom, pr, FRESH_ITERATIONS)
-            resid2 = _resid(arm, pr, r2f, er2f)[:, 0]
-            if resid2[0] < res:
-                rm = np.concatenate(r2f, axis=1).reshape(1, 3, 3)
-                er_f, resid = er2f[:, 0].copy(), resid2
-        angles, self.last_sfe_ = angles_from_rotation(rm, er_f, self.last_sfe_)
-        return IKResult(
-            angles=angles, shoulder_cm=_to_transmitter(self._body_l, sh), residual_cm=resid
-        )
-
 
 def solve_many(
     work: Sequence[tuple[IKSolver, ArrayLike, ArrayLike | None]],
@@ -1499,19 +1247,125 @@ def solve_many(
     if not np.isfinite(p_all).all():
         for it in items:
             _check_sensors(it[1])
+    kern = _kernel()
+    if kern is not None:
+        return _solve_compiled(kern, items, p_all)
+    return _solve_vectorised(items, p_all)
+
+
+_KERNEL: Any = None
+_KERNEL_TRIED = False
+
+
+def _kernel() -> Any:
+    """The compiled per-frame solve (:mod:`streamprim.kinematics.kernel`), or None where
+    numba cannot be imported (then the vectorised numpy solver runs: the same bits)."""
+    global _KERNEL, _KERNEL_TRIED
+    if not _KERNEL_TRIED:
+        _KERNEL_TRIED = True
+        try:
+            from streamprim.kinematics import kernel
+        except ImportError:  # pragma: no cover - numba is a dependency
+            _KERNEL = None
+        else:
+            _KERNEL = kernel
+    return _KERNEL
+
+
+_CFG: FloatArray | None = None
+
+
+def _kernel_cfg() -> FloatArray:
+    """The constants above in the kernel's order (its ``cfg``)."""
+    global _CFG
+    if _CFG is None:
+        _CFG = np.array([float(globals()[name]) for name in _kernel().CFG_FIELDS])
+    return _CFG
+
+
+def warm_up() -> bool:
+    """Load (or, on first use, compile and cache) the compiled solve now, so that the first
+    frame of a live stream does not wait for it. Returns whether it is in use."""
+    kern = _kernel()
+    if kern is None:
+        return False
+    kern.solve(
+        np.zeros((1, kern.ROW)), np.zeros(1), np.zeros(1, dtype=np.bool_),
+        np.zeros((1, kern.STATE + 1)), np.array([0, 1], dtype=np.int64),
+        np.zeros((1, 4, 3)), np.zeros(1), _kernel_cfg(),
+        np.empty((1, 9)), np.empty(1), np.empty((1, 4)), np.empty(1), np.empty((1, 3)),
+        np.empty(1, dtype=np.bool_),
+    )  # fmt: skip
+    return True
+
+
+def _solve_compiled(
+    kern: Any, items: list[tuple[IKSolver, FloatArray, FloatArray | None]], p_all: FloatArray
+) -> list[IKResult]:
+    """:func:`solve_many` on the compiled per-frame solve: one call for every frame."""
+    m = len(items)
+    if m == 1:
+        solver, _, t = items[0]
+        n = p_all.shape[0]
+        rows, q, tracked = solver._row[None], solver._q, solver._tracked
+        state = solver.state_[None]  # a view: the kernel advances the solver's own state
+        seg = np.array([0, n], dtype=np.int64)
+        tt = solver._times(t, n)
+    else:
+        counts = [it[1].shape[0] for it in items]
+        n = p_all.shape[0]
+        rows = np.stack([it[0]._row for it in items])
+        q = np.concatenate([it[0]._q for it in items])
+        tracked = np.concatenate([it[0]._tracked for it in items])
+        state = np.stack([it[0].state_ for it in items])
+        seg = np.zeros(m + 1, dtype=np.int64)
+        np.cumsum(counts, out=seg[1:])
+        tt = np.concatenate([sv._times(t, k) for (sv, _, t), k in zip(items, counts, strict=True)])
+    rm = np.empty((n, 9))
+    er = np.empty(n)
+    angles = np.empty((n, 4))
+    resid = np.empty(n)
+    sh = np.empty((n, 3))
+    singular = np.empty(m, dtype=np.bool_)
+    p = np.ascontiguousarray(p_all, dtype=np.float64)
+    kern.solve(
+        rows, q, tracked, state, seg, p, np.ascontiguousarray(tt, dtype=np.float64),
+        _kernel_cfg(), rm, er, angles, resid, sh, singular,
+    )  # fmt: skip
+    if m == 1:
+        if singular[0]:
+            angles, solver.last_sfe_ = angles_from_rotation(
+                rm.reshape(n, 3, 3), er, solver.last_sfe_
+            )
+        elif n:
+            solver.last_sfe_ = float(angles[n - 1, 0])
+        return [IKResult(angles=angles, shoulder_cm=sh, residual_cm=resid)]
+    out = []
+    for j, (solver, _, _) in enumerate(items):
+        solver.state_ = state[j]
+        i0, i1 = int(seg[j]), int(seg[j + 1])
+        a = angles[i0:i1]
+        if singular[j]:
+            a, solver.last_sfe_ = angles_from_rotation(
+                rm[i0:i1].reshape(-1, 3, 3), er[i0:i1], solver.last_sfe_
+            )
+        elif i1 > i0:
+            solver.last_sfe_ = float(a[-1, 0])
+        out.append(IKResult(angles=a, shoulder_cm=sh[i0:i1], residual_cm=resid[i0:i1]))
+    return out
+
+
+def _solve_vectorised(
+    items: list[tuple[IKSolver, FloatArray, FloatArray | None]], p_all: FloatArray
+) -> list[IKResult]:
+    """:func:`solve_many` in numpy (the reference the compiled solve follows to the bit)."""
     out: list[IKResult | None] = [None] * len(items)
     batch: list[int] = []
-    sizes = [it[1].shape[0] for it in items]
-    # a few single frames cost less one by one on floats than as one small vectorised pass
-    alone = all(k <= 1 for k in sizes) and sum(sizes) < VECTOR_MIN_FRAMES
-    for i, (solver, p_tr, tt) in enumerate(items):
-        n = p_tr.shape[0]
-        if n == 0:
+    for i, (solver, p_tr, _) in enumerate(items):
+        if p_tr.shape[0] == 0:
             out[i] = IKResult.empty()
         elif not solver.calibration.tracking.enabled:
             out[i] = _solve_untracked(solver, p_tr)
-        elif n == 1 and alone:
-            out[i] = solver._solve_one(p_tr, tt)
         else:
             batch.append(i)
     if batch:
@@ -1574,26 +1428,14 @@ def _solve_tracked(
     sh = np.empty((n, 3))
     xm = np.concatenate(x, axis=1)  # (n, 9)
     zm = np.concatenate(s_meas, axis=1)  # (n, 3)
-    xl: list[list[float]] | None = None
-    zl: list[list[float]] | None = None
     i0 = 0
     for (solver, _, tt), k in zip(items, counts, strict=True):
         i1 = i0 + k
-        if k == 1:
-            if xl is None or zl is None:
-                xl, zl = xm.tolist(), zm.tolist()
-            if tt is None:
-                t1 = solver.frames_ / solver.calibration.tracking.nominal_rate_hz
-            else:
-                t1 = float(tt[0])
-            z1 = zl[i0]
-            sh[i0] = solver._filter_one(tuple(xl[i0]), (z1[0], z1[1], z1[2]), t1)
-        else:
-            sh[i0:i1] = solver._filter_chunk(
-                tuple(xm[i0:i1, j : j + 1] for j in range(9)),
-                tuple(zm[i0:i1, j : j + 1] for j in range(3)),
-                solver._times(tt, k),
-            )
+        sh[i0:i1] = solver._filter_chunk(
+            tuple(xm[i0:i1, j : j + 1] for j in range(9)),
+            tuple(zm[i0:i1, j : j + 1] for j in range(3)),
+            solver._times(tt, k),
+        )
         i0 = i1
     # the angles about the filtered centre: every frame on its own
     rel: _Vec = (p[0] - sh[:, 0:1], p[1] - sh[:, 1:2], p[2] - sh[:, 2:3])
@@ -1647,10 +1489,21 @@ def _finish(
         angles, solver.last_sfe_ = angles_from_rotation(rm, er_f, solver.last_sfe_)
         shoulder = _to_transmitter(body, sh)
         return [IKResult(angles=angles, shoulder_cm=shoulder, residual_cm=resid)]
-    # all rows at once; a solver with a singular pose again on its own (it needs its history)
+    return _angles(solvers, counts, rm, er_f, resid, _to_transmitter(body, sh))
+
+
+def _angles(
+    solvers: list[IKSolver],
+    counts: list[int],
+    rm: FloatArray,
+    er_f: FloatArray,
+    resid: FloatArray,
+    shoulder: FloatArray,
+) -> list[IKResult]:
+    """The angles of several solvers' frames: all rows at once, a solver with a singular pose
+    again on its own (it needs its history)."""
     angles, _ = angles_from_rotation(rm, er_f, None)
     singular = np.hypot(rm[:, 1, 0], rm[:, 1, 1]) < SINGULAR_COS_SAA
-    shoulder = _to_transmitter(body, sh)
     out = []
     i0 = 0
     for solver, k in zip(solvers, counts, strict=True):
