@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
-from scipy import signal
 
 from streamprim.errors import SegmentationError
+from streamprim.jit import jit
 from streamprim.primitives.filtering import (
     DEFAULT_CUTOFF,
     DEFAULT_ORDER,
@@ -26,9 +26,23 @@ from streamprim.primitives.filtering import (
 
 FloatArray = npt.NDArray[np.float64]
 
-_SMALL_CHUNK = 8
-"""Chunks up to this many samples take the per-sample Python path (cheaper than sosfilt's
-call overhead of some 50 us); longer ones go to sosfilt. Both give the same bits."""
+
+@jit
+def _sosfilt(coef: FloatArray, state: FloatArray, x: FloatArray, out: FloatArray) -> None:
+    """``x`` ``(n, c)`` through the cascade ``coef`` ``(s, 5)`` = ``(b0, b1, b2, a1, a2)``
+    per section, exactly as scipy's ``sosfilt`` computes it (transposed direct form II,
+    section after section, the same bits), carrying ``state`` ``(c, 2 s)`` in place."""
+    for i in range(x.shape[0]):
+        for ch in range(x.shape[1]):
+            xc = x[i, ch]
+            k = 0
+            for sec in range(coef.shape[0]):
+                xn = coef[sec, 0] * xc + state[ch, k]
+                state[ch, k] = coef[sec, 1] * xc - coef[sec, 3] * xn + state[ch, k + 1]
+                state[ch, k + 1] = coef[sec, 2] * xc - coef[sec, 4] * xn
+                xc = xn
+                k += 2
+            out[i, ch] = xc
 
 
 class CausalButterworth:
@@ -52,14 +66,12 @@ class CausalButterworth:
         self.cutoff = cutoff
         self.channels = channels
         self._sos = butterworth_sos(order, cutoff)
-        # (b0, b1, b2, a1, a2) of each section as Python floats, for the per-sample path.
-        self._coef = [
-            (float(r[0]), float(r[1]), float(r[2]), float(r[4]), float(r[5])) for r in self._sos
-        ]
+        # (b0, b1, b2, a1, a2) of each section (a0 is 1)
+        self._coef = np.ascontiguousarray(self._sos[:, [0, 1, 2, 4, 5]])
         # The carried state, per channel: [z0 of section 0, z1 of section 0, z0 of section 1,
-        # ...]. Kept as Python floats because most live chunks are one sample, where the
-        # loop below is ten times cheaper than a call of sosfilt (same arithmetic, same bits).
-        self._state: list[list[float]] | None = None
+        # ...], advanced in place by the compiled loop (a few microseconds for a live
+        # one-sample chunk, where a call of sosfilt costs some 50)
+        self._state: FloatArray | None = None
         self.samples_seen = 0
 
     @property
@@ -72,11 +84,9 @@ class CausalButterworth:
         """The carried filter state ``(sections, 2, channels)``, or None before the first sample."""
         return None if self._state is None else self._zi_array(self._state)
 
-    def _zi_array(self, state: list[list[float]]) -> FloatArray:
-        c, s = self.channels, len(self._coef)
-        return np.ascontiguousarray(
-            np.array(state, dtype=np.float64).reshape(c, s, 2).transpose(1, 2, 0)
-        )
+    def _zi_array(self, state: FloatArray) -> FloatArray:
+        c, s = self.channels, self._coef.shape[0]
+        return np.ascontiguousarray(state.reshape(c, s, 2).transpose(1, 2, 0))
 
     def process(self, x: npt.ArrayLike) -> FloatArray:
         """Filter the next chunk of the stream.
@@ -109,30 +119,10 @@ class CausalButterworth:
             )
         if self._state is None:
             zi0 = steady_state_zi(self._sos, arr[0])  # (s, 2, c)
-            self._state = zi0.transpose(2, 0, 1).reshape(self.channels, -1).tolist()
-        if n <= _SMALL_CHUNK:
-            out = np.array([self._step(row) for row in arr.tolist()], dtype=np.float64)
-        else:
-            y, zf = signal.sosfilt(self._sos, arr, axis=0, zi=self._zi_array(self._state))
-            self._state = np.asarray(zf).transpose(2, 0, 1).reshape(self.channels, -1).tolist()
-            out = np.asarray(y, dtype=np.float64)
+            self._state = np.ascontiguousarray(zi0.transpose(2, 0, 1).reshape(self.channels, -1))
+        out = np.empty((n, self.channels))
+        _sosfilt(self._coef, self._state, np.ascontiguousarray(arr), out)
         self.samples_seen += n
-        return out
-
-    def _step(self, row: list[float]) -> list[float]:
-        """One sample through the cascade, exactly as scipy's sosfilt computes it
-        (transposed direct form II, section after section)."""
-        assert self._state is not None
-        out = []
-        for xc, st in zip(row, self._state, strict=True):
-            k = 0
-            for b0, b1, b2, a1, a2 in self._coef:
-                xn = b0 * xc + st[k]
-                st[k] = b1 * xc - a1 * xn + st[k + 1]
-                st[k + 1] = b2 * xc - a2 * xn
-                xc = xn
-                k += 2
-            out.append(xc)
         return out
 
     def reset(self) -> None:
