@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import platform
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from streamprim.corpus import generate_item
-from streamprim.primitives.build_default import build
 from streamprim.primitives.classify import classify_recording
 from streamprim.primitives.model import PrimitiveModel
 from streamprim.resources import model_path
@@ -35,8 +37,22 @@ def test_the_default_model_classifies_a_corpus_recording() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(
+    platform.machine().lower() not in ("x86_64", "amd64"),
+    reason="the shipped bytes are pinned to OpenBLAS's x86-64 (Haswell) kernels",
+)
 def test_rebuilding_the_default_model_gives_the_same_bytes(tmp_path: Path) -> None:
-    path, rebuilt, _ = build(tmp_path, card=False, n_jobs=2)
+    """The build's own command (it pins the numeric environment: any CPU, any --jobs)."""
+    cmd = [sys.executable, "-m", "streamprim.primitives.build_default", "--out", str(tmp_path)]
+    r = subprocess.run(
+        [*cmd, "--no-card", "--jobs", "2"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    path = tmp_path / "default.npz"
+    rebuilt = PrimitiveModel.load(path)
     if path.read_bytes() != model_path().read_bytes():
         shipped = PrimitiveModel.load(model_path())
         same_data = shipped.training_set.get("sha256") == rebuilt.training_set.get("sha256")

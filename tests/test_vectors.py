@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from streamprim.errors import SegmentationError
 from streamprim.primitives.vectors import (
@@ -128,3 +130,25 @@ def test_bad_vectors_are_refused_by_devectorise() -> None:
         devectorise(np.zeros(401), 10)
     with pytest.raises(SegmentationError, match=">= 2"):
         devectorise(np.zeros(400), 1)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(min_value=4, max_value=240),
+    seed=st.integers(min_value=0, max_value=2**32 - 1),
+    scale=st.floats(min_value=1e-3, max_value=1e3),
+)
+def test_the_compiled_spline_is_scipy_s_not_a_knot_spline(n: int, seed: int, scale: float) -> None:
+    """The resampling's compiled spline equals scipy's ``CubicSpline`` (not-a-knot) to
+    rounding, on irregular knots, inside the segment and beyond its ends."""
+    from scipy.interpolate import CubicSpline
+
+    from streamprim.primitives.spline import not_a_knot
+
+    rng = np.random.default_rng(seed)
+    x = np.cumsum(rng.uniform(0.01, 0.05, n))
+    y = np.cumsum(rng.normal(0.0, scale, (n, 4)), axis=0)
+    u = np.concatenate([np.linspace(x[0], x[-1], 100), rng.uniform(x[0] - 0.1, x[-1] + 0.1, 20)])
+    ref = CubicSpline(x, y, axis=0, bc_type="not-a-knot")(u)
+    got = not_a_knot(x, y, u)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-11 * max(1.0, float(np.abs(y).max())))

@@ -18,13 +18,22 @@ figures), with the training time measured on the machine that ran it.
 Options: ``--out DIR`` (default: the ``models/`` directory of the source tree),
 ``--corpus DIR`` (use an existing default corpus instead of generating one), ``--no-card``,
 ``--jobs N``.
+
+To the byte on any x86-64 machine: OpenBLAS picks its kernels by CPU (AVX2, AVX-512, ...)
+and splits work by thread count, and either changes the last bits of the PCA and k-means,
+hence the model file. So the build runs with OpenBLAS's Haswell (AVX2) kernels and one BLAS
+and OpenMP thread (:data:`PINNED_ENV`; ``main`` re-executes itself with it): the same model,
+bit for bit, for any ``--jobs`` and on any x86-64 CPU with AVX2. Elsewhere (ARM) the model is
+equivalent, not byte-identical.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -35,6 +44,14 @@ from streamprim.primitives.model import PrimitiveModel
 
 SEED = 0
 HOLD_OUT = 0.25
+PINNED_ENV = {
+    "OPENBLAS_CORETYPE": "Haswell",
+    "OPENBLAS_NUM_THREADS": "1",
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+}
+"""The numeric environment the default model is built in (see above): set before numpy
+loads, so a running process cannot switch to it; ``main`` re-executes itself."""
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 
 log = logging.getLogger(__name__)
@@ -310,6 +327,11 @@ def model_card(model: PrimitiveModel, result: dict[str, Any], timing: dict[str, 
     return "\n".join(lines)
 
 
+def pinned() -> bool:
+    """Whether this process runs in :data:`PINNED_ENV`."""
+    return all(os.environ.get(k) == v for k, v in PINNED_ENV.items())
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m streamprim.primitives.build_default",
@@ -320,6 +342,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-card", action="store_true", help="only the model file")
     p.add_argument("--jobs", type=int, default=-1, help="parallel workers (-1: all cores)")
     args = p.parse_args(argv)
+    if platform.machine().lower() in ("x86_64", "amd64") and not pinned():
+        env = {**os.environ, **PINNED_ENV}
+        argv_ = sys.argv[1:] if argv is None else argv
+        cmd = [sys.executable, "-m", "streamprim.primitives.build_default", *argv_]
+        return subprocess.run(cmd, env=env, check=False).returncode
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
     path, model, _ = build(
         args.out,

@@ -9,10 +9,11 @@ Each DOF is interpolated by a **cubic spline over normalised time** ``u in [0, 1
 
 * the segment's samples sit at ``u_i = (t_i - t_0) / (t_{n-1} - t_0)`` when their times are
   given, else at ``u_i = i / (n - 1)`` (a uniformly sampled stream);
-* the spline is :class:`scipy.interpolate.CubicSpline` with *not-a-knot* end conditions (the
-  same as MATLAB's ``spline``, which the paper's era used): it passes through every sample and
+* the spline has *not-a-knot* end conditions (the same as MATLAB's ``spline``, which the
+  paper's era used, and scipy's ``CubicSpline`` default): it passes through every sample and
   has no artificial zero-slope or zero-curvature assumption at the ends, where a stroke may
-  still be moving;
+  still be moving (computed by :mod:`streamprim.primitives.spline`, compiled: scipy's
+  values to rounding, some 40 times faster);
 * it is evaluated at ``points`` equally spaced values of ``u`` from 0 to 1 inclusive, so the
   first and last elements of each DOF's block are the segment's first and last samples
   (set exactly, not left to rounding).
@@ -25,14 +26,13 @@ with fewer, a cubic is not determined by the data and the shape in between is in
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import CubicSpline
 
 from streamprim.errors import SegmentationError
+from streamprim.primitives.spline import not_a_knot
 
 N_DOF = 4
 DEFAULT_POINTS = 100
@@ -88,8 +88,7 @@ def vectorise(
     if not np.all(np.isfinite(a)):
         raise SegmentationError("segment angles contain NaN or infinity")
     u = _normalised_time(t, n, "segment")
-    spline = CubicSpline(u, a, axis=0, bc_type="not-a-knot")
-    out = spline(np.linspace(0.0, 1.0, points))  # (points, 4)
+    out = not_a_knot(u, a, np.linspace(0.0, 1.0, points))  # (points, 4)
     out[0] = a[0]
     out[-1] = a[-1]
     return np.ascontiguousarray(out.T, dtype=np.float64).reshape(N_DOF * points)
@@ -157,15 +156,4 @@ def devectorise_at(vec: ArrayLike, u: ArrayLike) -> FloatArray:
     uu = np.asarray(u, dtype=np.float64)
     if uu.ndim != 1 or not np.all(np.isfinite(uu)):
         raise SegmentationError(f"normalised times must be a finite (n,) array, got {uu.shape}")
-    # the spline through fixed knots is linear in the data: basis (n, points) @ data
-    basis = np.asarray(_unit_spline(points)(uu), dtype=np.float64)
-    out: FloatArray = basis @ v.reshape(N_DOF, points).T
-    return out
-
-
-@functools.lru_cache(maxsize=8)
-def _unit_spline(points: int) -> CubicSpline:
-    """The not-a-knot splines through the unit vectors at ``linspace(0, 1, points)``: column
-    j is the spline of the j-th unit vector, so ``spline(u) @ y`` is the spline of ``y``.
-    Built once per ``points`` (a pure function of it; never mutated)."""
-    return CubicSpline(np.linspace(0.0, 1.0, points), np.eye(points), axis=0, bc_type="not-a-knot")
+    return not_a_knot(np.linspace(0.0, 1.0, points), v.reshape(N_DOF, points).T, uu)
