@@ -111,7 +111,7 @@ class CausalButterworth:
         n = arr.shape[0]
         if n == 0:
             return np.empty((0, self.channels), dtype=np.float64)
-        if not np.all(np.isfinite(arr)):
+        if not np.isfinite(arr).all():
             bad = np.argwhere(~np.isfinite(arr))[0]
             raise SegmentationError(
                 f"CausalButterworth.process: sample {self.samples_seen + int(bad[0])}, column "

@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from streamprim.errors import KinematicsError
+from streamprim.jit import jit
 from streamprim.kinematics.calibration import Calibration, ShoulderTracking, calibrate
 from streamprim.kinematics.inverse import IKResult, IKSolver, joint_positions, solve_many
 from streamprim.recordings import Frames, Recording
@@ -56,6 +57,43 @@ RETRY_S = 1.0
 
 MAX_ALIGN_GAP_S = 0.2
 """Station time alignment only interpolates across gaps up to this long (s)."""
+
+
+@jit
+def _align_frames(
+    t: FloatArray,
+    pos: FloatArray,
+    st: FloatArray,
+    prev_pos: FloatArray,
+    prev_st: FloatArray,
+    first_raw: bool,
+    max_gap: float,
+    out: FloatArray,
+) -> None:
+    """Each station of frame ``i`` (``pos`` ``(n, s, 3)`` sampled at ``st`` ``(n, s)``)
+    interpolated to the frame time ``t[i]`` from its previous sample (the frame before, or
+    ``prev_pos``/``prev_st`` for the first; used as sampled when ``first_raw``), where that
+    sample is earlier, at most ``max_gap`` s earlier, and the frame time lies between the two;
+    else as sampled."""
+    for i in range(pos.shape[0]):
+        ti = t[i]
+        for k in range(pos.shape[1]):
+            if i == 0:
+                pk = prev_pos[k]
+                ps = prev_st[k]
+            else:
+                pk = pos[i - 1, k]
+                ps = st[i - 1, k]
+            span = st[i, k] - ps
+            ok = span > 0.0 and span <= max_gap and ti >= ps and ti <= st[i, k]
+            if ok and not (first_raw and i == 0):
+                w = (ti - ps) / span
+                for d in range(3):
+                    out[i, k, d] = pk[d] + w * (pos[i, k, d] - pk[d])
+            else:
+                for d in range(3):
+                    out[i, k, d] = pos[i, k, d]
+
 
 STATIONS = 4
 
@@ -209,57 +247,23 @@ class OnlineIK:
     # -- internals ---------------------------------------------------------------------------
 
     def _align(self, frames: Frames) -> FloatArray:
-        pos = np.asarray(frames.positions, dtype=np.float64)
-        st = np.asarray(frames.station_t, dtype=np.float64)
+        pos = np.ascontiguousarray(frames.positions, dtype=np.float64)
+        st = np.ascontiguousarray(frames.station_t, dtype=np.float64)
         if not self.align_stations:
             return pos
         n = pos.shape[0]
-        if n == 1 and self._prev_pos is not None and self._prev_st is not None:
-            return self._align_one(float(frames.t[0]), pos, st)
-        if self._prev_pos is None or self._prev_st is None:
-            prev_pos = np.concatenate([pos[:1], pos[:-1]])
-            prev_st = np.concatenate([st[:1], st[:-1]])
-            first_raw = True
-        else:
-            prev_pos = np.concatenate([self._prev_pos[None], pos[:-1]])
-            prev_st = np.concatenate([self._prev_st[None], st[:-1]])
-            first_raw = False
-        target = np.asarray(frames.t, dtype=np.float64)[:, None]  # (n, 1)
-        span = st - prev_st  # (n, 4)
-        ok = (span > 0.0) & (span <= MAX_ALIGN_GAP_S) & (target >= prev_st) & (target <= st)
-        if first_raw:
-            ok[0, :] = False
-        w = np.where(ok, (target - prev_st) / np.where(ok, span, 1.0), 1.0)  # weight of this sample
-        aligned = prev_pos + w[:, :, None] * (pos - prev_pos)
-        # exactly the sample where no interpolation applies (w == 1 gives it too, but be exact)
-        aligned = np.where(ok[:, :, None], aligned, pos)
-        self._prev_pos = pos[n - 1].copy()
-        self._prev_st = st[n - 1].copy()
-        return np.asarray(aligned, dtype=np.float64)
-
-    def _align_one(self, target: float, pos: FloatArray, st: FloatArray) -> FloatArray:
-        """:meth:`_align` for one frame after the first, on Python floats (the same
-        operations, so the same result)."""
-        assert self._prev_pos is not None
-        assert self._prev_st is not None
-        cur = pos[0].tolist()
-        cur_st = st[0].tolist()
-        prev = self._prev_pos.tolist()
-        prev_st = self._prev_st.tolist()
-        out = []
-        for k in range(len(cur)):
-            span = cur_st[k] - prev_st[k]
-            if 0.0 < span <= MAX_ALIGN_GAP_S and prev_st[k] <= target <= cur_st[k]:
-                w = (target - prev_st[k]) / span
-                a, b = prev[k], cur[k]
-                out.append(
-                    [a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1]), a[2] + w * (b[2] - a[2])]
-                )
-            else:
-                out.append(cur[k])
-        self._prev_pos = pos[0].copy()
-        self._prev_st = st[0].copy()
-        return np.array([out], dtype=np.float64)
+        first_raw = self._prev_pos is None or self._prev_st is None
+        prev_pos = pos[0] if self._prev_pos is None else self._prev_pos
+        prev_st = st[0] if self._prev_st is None else self._prev_st
+        out = np.empty_like(pos)
+        if n:
+            _align_frames(
+                np.ascontiguousarray(frames.t, dtype=np.float64),
+                pos, st, prev_pos, prev_st, first_raw, MAX_ALIGN_GAP_S, out,
+            )  # fmt: skip
+            self._prev_pos = pos[n - 1].copy()
+            self._prev_st = st[n - 1].copy()
+        return out
 
     def _solve(self, t: FloatArray, pos: FloatArray) -> IKChunk:
         assert self._solver is not None

@@ -173,7 +173,7 @@ class IncrementalSeg2:
         n = tt.shape[0]
         if n == 0:
             return []
-        if not (np.all(np.isfinite(xx)) and np.all(np.isfinite(tt))):
+        if not (np.isfinite(xx).all() and np.isfinite(tt).all()):
             bad = int(np.flatnonzero(~(np.isfinite(tt) & np.all(np.isfinite(xx), axis=1)))[0])
             raise SegmentationError(
                 f"IncrementalSeg2.push: sample {self.samples_seen + bad} is not finite "
