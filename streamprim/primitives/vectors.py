@@ -26,6 +26,7 @@ with fewer, a cubic is not determined by the data and the shape in between is in
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -42,16 +43,24 @@ MIN_SEGMENT_SAMPLES = 4
 FloatArray = NDArray[np.float64]
 
 
+@functools.lru_cache(maxsize=16)
+def _grid(n: int) -> FloatArray:
+    """``linspace(0, 1, n)``, made once per ``n`` (read-only: shared)."""
+    g = np.linspace(0.0, 1.0, n)
+    g.flags.writeable = False
+    return g
+
+
 def _normalised_time(t: ArrayLike | None, n: int, what: str) -> FloatArray:
     if t is None:
         return np.linspace(0.0, 1.0, n)
     tt = np.asarray(t, dtype=np.float64)
     if tt.shape != (n,):
         raise SegmentationError(f"{what}: times have shape {tt.shape}, expected ({n},)")
-    if not np.all(np.isfinite(tt)):
+    if not np.isfinite(tt).all():
         raise SegmentationError(f"{what}: times contain NaN or infinity")
     span = tt[-1] - tt[0]
-    if not np.all(np.diff(tt) > 0) or not span > 0:
+    if not (tt[1:] > tt[:-1]).all() or not span > 0:
         raise SegmentationError(f"{what}: times must be strictly increasing")
     u: FloatArray = (tt - tt[0]) / span
     u[-1] = 1.0  # exact, whatever the rounding of the division
@@ -85,10 +94,10 @@ def vectorise(
         )
     if points < 2:
         raise SegmentationError(f"points must be >= 2, got {points}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise SegmentationError("segment angles contain NaN or infinity")
     u = _normalised_time(t, n, "segment")
-    out = not_a_knot(u, a, np.linspace(0.0, 1.0, points))  # (points, 4)
+    out = not_a_knot(u, a, _grid(points))  # (points, 4)
     out[0] = a[0]
     out[-1] = a[-1]
     return np.ascontiguousarray(out.T, dtype=np.float64).reshape(N_DOF * points)
@@ -154,6 +163,6 @@ def devectorise_at(vec: ArrayLike, u: ArrayLike) -> FloatArray:
         )
     points = v.size // N_DOF
     uu = np.asarray(u, dtype=np.float64)
-    if uu.ndim != 1 or not np.all(np.isfinite(uu)):
+    if uu.ndim != 1 or not np.isfinite(uu).all():
         raise SegmentationError(f"normalised times must be a finite (n,) array, got {uu.shape}")
-    return not_a_knot(np.linspace(0.0, 1.0, points), v.reshape(N_DOF, points).T, uu)
+    return not_a_knot(_grid(points), v.reshape(N_DOF, points).T, uu)
