@@ -15,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import gc
-import importlib
 import logging
 import signal
 from collections.abc import Iterator, Sequence
@@ -23,7 +22,13 @@ from dataclasses import dataclass
 
 from streamprim.errors import StreamprimError
 from streamprim.service.batching import StepBatcher
-from streamprim.service.pipeline import Counters, Listener, TrackerPipeline, run_tracker
+from streamprim.service.pipeline import (
+    Counters,
+    Listener,
+    TrackerPipeline,
+    run_tracker,
+    warm_up,
+)
 from streamprim.service.sources import Source
 
 log = logging.getLogger(__name__)
@@ -97,10 +102,9 @@ async def serve(
             results[tid] = job.pipeline.counters
             errors.append(exc)
 
-    # the compiled IK loads (or compiles, once per install) now, not on a tracker's first frame
-    inverse_module = importlib.import_module("streamprim.kinematics.inverse")
-    if not inverse_module.warm_up():
-        log.warning("numba could not be imported: the IK runs in numpy (same results, slower)")
+    # the compiled kernels load (or compile, once per install) now, not on a tracker's
+    # first frame or segment
+    warm_up()
     # what exists now (modules, the model, the stages) lives as long as the service: keep it
     # out of the garbage collector's full passes, which would scan it all and stall every
     # tracker (measured: 100 ms pauses with 30 trackers, the cause of the p99 latency)
