@@ -41,9 +41,16 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _on_cpus(cpus: set[int] | None) -> Any:
+    """A ``preexec_fn`` that keeps a child process on ``cpus`` (None: anywhere)."""
+    if not cpus:
+        return None
+    return lambda: os.sched_setaffinity(0, cpus)
+
+
 @contextlib.contextmanager
-def mosquitto() -> Iterator[str]:
-    """A throw-away Mosquitto on a free loopback port; yields its URL."""
+def mosquitto(cpus: set[int] | None = None) -> Iterator[str]:
+    """A throw-away Mosquitto on a free loopback port (on ``cpus``); yields its URL."""
     binary = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
     work = Path(tempfile.mkdtemp(prefix="bench-mosquitto-"))
     port = _free_port()
@@ -53,7 +60,10 @@ def mosquitto() -> Iterator[str]:
         "max_connections -1\n"
     )
     proc = subprocess.Popen(
-        [binary, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        [binary, "-c", str(conf)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        preexec_fn=_on_cpus(cpus),
     )
     try:
         deadline = time.monotonic() + 10
@@ -159,7 +169,7 @@ class _SubscriberProcess:
     segment's receipt time on ``time.perf_counter`` (CLOCK_MONOTONIC: one clock for all
     processes on Linux)."""
 
-    def __init__(self, url: str, tracker: str = "+") -> None:
+    def __init__(self, url: str, tracker: str = "+", cpus: set[int] | None = None) -> None:
         import sys
 
         self.received: dict[tuple[str, int], float] = {}
@@ -168,6 +178,7 @@ class _SubscriberProcess:
             stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL,
             text=True,
+            preexec_fn=_on_cpus(cpus),
         )
         self.ready = threading.Event()
         self._thread = threading.Thread(target=self._read, daemon=True)
@@ -585,8 +596,12 @@ def capacity(
     calibration (see below); the first ``warmup_s`` of the streams (connecting, the first
     segments) are left out of the figures. The trackers' chunks run through one
     :class:`~streamprim.service.batching.StepBatcher`, as ``streamprim run`` runs them."""
+    # the broker and the subscriber run on the other cores: on a 2-core machine the
+    # scheduler otherwise puts them on the pipeline's core now and then, and the pipeline
+    # waits a time slice (measured: p99 30-40 ms at 30 trackers at 40 % of the core)
+    others = (set(os.sched_getaffinity(0)) - {core}) or None if core is not None else None
     if url is None:
-        with mosquitto() as u:
+        with mosquitto(others) as u:
             return capacity(trackers, u, seconds, core, warmup_s, tick_s)
     from streamprim.publish.broker import BrokerSettings
     from streamprim.publish.publisher import PublisherSettings
@@ -614,7 +629,7 @@ def capacity(
         by_subject = {sj: [it for it in items if it.subject == sj] for sj in subjects}
         calibs = {sj: recording_ik(_long_recording(20.0, by_subject[sj]))[1] for sj in subjects}
         per_subject = (trackers + len(subjects) - 1) // len(subjects)
-        sub = _SubscriberProcess(url, "+")
+        sub = _SubscriberProcess(url, "+", others)
         rss0 = _rss_kib()
         arrived: dict[tuple[str, int], float] = {}
         closed_at: dict[tuple[str, int], float] = {}
