@@ -115,13 +115,18 @@ def _fmt(v: Any) -> str:
 def write_report(out: Path, results: dict[str, Any]) -> None:
     lines = ["# streamprim benchmarks", ""]
     m = results["machine"]
+    loads = [*m["load_average_1_5_15"], *results["load_average_at_end"]]
+    busy = (
+        "above the core count: other work shared the machine and the timings are pessimistic"
+        if max(loads) > m["cores"]
+        else "below the core count"
+    )
     lines += [
         f"- mode: {results['mode']}; started {results['started']}; "
         f"took {results['elapsed_s']:.1f} s",
         f"- machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, {m['platform']}",
         f"- load average (1, 5, 15 min) at start {_load(m['load_average_1_5_15'])}, at end "
-        f"{_load(results['load_average_at_end'])} (above the core count, other work shared "
-        "the machine and the timings are pessimistic)",
+        f"{_load(results['load_average_at_end'])} ({busy})",
         "- libraries: " + ", ".join(f"{k} {v}" for k, v in m["libraries"].items() if v),
         "- method: each timing is the median of repeated runs after a warm-up "
         "(counts and spread are in results.json); latencies are percentiles over all samples.",
