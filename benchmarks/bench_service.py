@@ -364,7 +364,10 @@ def _capture_throughput(
 
 
 def end_to_end_latency(
-    url: str | None = None, seconds: float = 120.0, speed: float = 8.0
+    url: str | None = None,
+    seconds: float = 120.0,
+    speed: float = 8.0,
+    core: int | None = None,
 ) -> dict[str, Any]:
     """Latency from the closing record's arrival to a subscriber's receipt, loopback.
 
@@ -372,11 +375,28 @@ def end_to_end_latency(
     over together, as a read returns them) at ``speed`` times real time, publishing to a
     real Mosquitto; a subscriber in another process stamps each segment's receipt. The
     "arrival" of a segment is when the chunk holding its closing record was handed to the
-    pipeline (``StationChunk.arrived``). Percentiles in ms.
+    pipeline (``StationChunk.arrived``). Percentiles in ms. With ``core``, the service runs
+    on that core and the broker and the subscriber on the others (``taskset`` in a
+    deployment), so that none of them waits for a time slice behind another.
     """
+    if core is not None and url is None:
+        others = (set(os.sched_getaffinity(0)) - {core}) or None
+        old_aff = os.sched_getaffinity(0)
+        with mosquitto(others) as u:
+            os.sched_setaffinity(0, {core})
+            try:
+                return _latency_run(u, seconds, speed, others)
+            finally:
+                os.sched_setaffinity(0, old_aff)
     if url is None:
         with mosquitto() as u:
-            return end_to_end_latency(u, seconds, speed)
+            return _latency_run(u, seconds, speed, None)
+    return _latency_run(url, seconds, speed, None)
+
+
+def _latency_run(
+    url: str, seconds: float, speed: float, sub_cpus: set[int] | None
+) -> dict[str, Any]:
     from streamprim.publish.broker import BrokerSettings
     from streamprim.publish.publisher import PublisherSettings
     from streamprim.service.clock import Pacer
@@ -387,7 +407,7 @@ def end_to_end_latency(
     items = _corpus(2, 6)
     model = _model(items)
     rec = _long_recording(seconds, _one_subject(items))
-    sub = _SubscriberProcess(url, "lat")
+    sub = _SubscriberProcess(url, "lat", sub_cpus)
     arrived: dict[int, float] = {}
 
     class PerFrame(RecordingSource):
@@ -847,15 +867,41 @@ def bench_service_latency(quick: bool, out: Path) -> dict[str, Any]:
     from benchmarks._data import begin, pick
 
     begin(quick)
-    r = end_to_end_latency(seconds=pick(20.0, 60.0, 200.0), speed=pick(8.0, 4.0, 2.0))
+    seconds, speed = pick(20.0, 60.0, 200.0), pick(8.0, 4.0, 2.0)
+    # as a lab host runs it (the daemon on a core of its own, the broker on another), and
+    # with every process left to the scheduler; on one core, nothing to pin
+    runs = {"unpinned": end_to_end_latency(seconds=seconds, speed=speed)}
+    if len(os.sched_getaffinity(0)) > 1:
+        runs["pinned"] = end_to_end_latency(seconds=seconds, speed=speed, core=0)
+    r = dict(runs.get("pinned", runs["unpinned"]))
+    r["runs"] = runs
     lat = r["latency_ms"]
+    where = (
+        "service on core 0, broker and subscriber on the others"
+        if "pinned" in runs
+        else "no pinning"
+    )
     r["summary"] = (
-        f"closing record -> subscriber on loopback Mosquitto: p50 {lat['p50']:.2f} "
+        f"closing record -> subscriber on loopback Mosquitto ({where}): p50 {lat['p50']:.2f} "
         f"ms, p99 {lat['p99']:.2f} ms over {lat['n']} segments (pipeline p50 "
         f"{r['pipeline_ms']['p50']:.2f} ms, delivery p50 "
         f"{r['delivery_ms']['p50']:.2f} ms)"
     )
-    r["table"] = [{"p50_ms": lat["p50"], "p90_ms": lat["p90"], "p99_ms": lat["p99"], "n": lat["n"]}]
+    if "pinned" in runs:
+        u = runs["unpinned"]["latency_ms"]
+        r["summary"] += f"; unpinned p50 {u['p50']:.2f} ms, p99 {u['p99']:.2f} ms"
+    r["table"] = [
+        {
+            "cores": name,
+            "p50_ms": run["latency_ms"]["p50"],
+            "p90_ms": run["latency_ms"]["p90"],
+            "p99_ms": run["latency_ms"]["p99"],
+            "pipeline_p99_ms": run["pipeline_ms"]["p99"],
+            "delivery_p99_ms": run["delivery_ms"]["p99"],
+            "n": run["latency_ms"]["n"],
+        }
+        for name, run in runs.items()
+    ]
     return r
 
 
