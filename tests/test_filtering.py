@@ -139,8 +139,18 @@ def test_bad_chunks_raise_and_leave_the_state_alone() -> None:
     bad[4, 2] = np.nan
     with pytest.raises(SegmentationError, match="sample 54, column 2"):
         stage.process(bad)
+    # one sample at a time, as live: the same check, the same message
+    with pytest.raises(SegmentationError, match=r"sample 50, column 3 is inf"):
+        stage.process(np.array([1.0, 2.0, 3.0, np.inf]))
     rest = stage.process(x[50:])
     assert np.array_equal(np.vstack([first, rest]), causal(x))
+    # and on the very first sample, which sets the steady state
+    fresh = CausalButterworth()
+    with pytest.raises(SegmentationError, match=r"sample 0, column 0 is nan"):
+        fresh.process(np.array([[np.nan, 0.0, 0.0, 0.0]]))
+    assert fresh.state is None
+    assert fresh.samples_seen == 0
+    assert np.array_equal(fresh.process(x), causal(x))
 
 
 def test_batch_functions_reject_bad_input() -> None:

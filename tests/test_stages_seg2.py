@@ -189,6 +189,11 @@ def test_bad_pushes_raise_and_keep_the_state() -> None:
     bad[2, 1] = np.nan
     with pytest.raises(SegmentationError, match="sample 102 is not finite"):
         det.push(t[100:110], bad)
+    # one sample at a time, as live: a bad angle or a bad time
+    with pytest.raises(SegmentationError, match="sample 100 is not finite"):
+        det.push(t[100], bad[2])
+    with pytest.raises(SegmentationError, match=r"sample 100 is not finite \(t=nan"):
+        det.push(np.nan, x[100])
     assert det.push(np.zeros(0), np.zeros((0, 4))) == []
     out += det.push(t[100:], x[100:]) + det.flush()
     assert as_tuples(out) == batch_tuples(x, PARAMS)

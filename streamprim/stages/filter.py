@@ -12,6 +12,9 @@ movement, rising towards the cutoff (see docs/segmentation.md).
 
 from __future__ import annotations
 
+import math
+from typing import NoReturn
+
 import numpy as np
 import numpy.typing as npt
 
@@ -28,10 +31,17 @@ FloatArray = npt.NDArray[np.float64]
 
 
 @jit
-def _sosfilt(coef: FloatArray, state: FloatArray, x: FloatArray, out: FloatArray) -> None:
+def _sosfilt(coef: FloatArray, state: FloatArray, x: FloatArray, out: FloatArray) -> int:
     """``x`` ``(n, c)`` through the cascade ``coef`` ``(s, 5)`` = ``(b0, b1, b2, a1, a2)``
     per section, exactly as scipy's ``sosfilt`` computes it (transposed direct form II,
-    section after section, the same bits), carrying ``state`` ``(c, 2 s)`` in place."""
+    section after section, the same bits), carrying ``state`` ``(c, 2 s)`` in place.
+
+    Returns -1, or, when ``x`` holds a value that is not finite, the flat index of the
+    first one, having left ``state`` and ``out`` alone."""
+    for i in range(x.shape[0]):
+        for ch in range(x.shape[1]):
+            if not math.isfinite(x[i, ch]):
+                return int(i * x.shape[1] + ch)
     for i in range(x.shape[0]):
         for ch in range(x.shape[1]):
             xc = x[i, ch]
@@ -43,6 +53,7 @@ def _sosfilt(coef: FloatArray, state: FloatArray, x: FloatArray, out: FloatArray
                 xc = xn
                 k += 2
             out[i, ch] = xc
+    return -1
 
 
 class CausalButterworth:
@@ -111,19 +122,26 @@ class CausalButterworth:
         n = arr.shape[0]
         if n == 0:
             return np.empty((0, self.channels), dtype=np.float64)
-        if not np.isfinite(arr).all():
-            bad = np.argwhere(~np.isfinite(arr))[0]
-            raise SegmentationError(
-                f"CausalButterworth.process: sample {self.samples_seen + int(bad[0])}, column "
-                f"{int(bad[1])} is {arr[bad[0], bad[1]]!r}; angles must be finite"
-            )
+        arr = np.ascontiguousarray(arr)
         if self._state is None:
+            # the first sample sets the steady state: check the chunk before using it
+            if not np.isfinite(arr).all():
+                self._not_finite(arr, int(np.flatnonzero(~np.isfinite(arr))[0]))
             zi0 = steady_state_zi(self._sos, arr[0])  # (s, 2, c)
             self._state = np.ascontiguousarray(zi0.transpose(2, 0, 1).reshape(self.channels, -1))
         out = np.empty((n, self.channels))
-        _sosfilt(self._coef, self._state, np.ascontiguousarray(arr), out)
+        bad = _sosfilt(self._coef, self._state, arr, out)  # checks finiteness first
+        if bad >= 0:
+            self._not_finite(arr, bad)
         self.samples_seen += n
         return out
+
+    def _not_finite(self, arr: FloatArray, flat: int) -> NoReturn:
+        row, col = divmod(flat, self.channels)
+        raise SegmentationError(
+            f"CausalButterworth.process: sample {self.samples_seen + row}, column "
+            f"{col} is {float(arr[row, col])!r}; angles must be finite"
+        )
 
     def reset(self) -> None:
         """Forget the stream: the next sample starts it again in steady state."""

@@ -21,6 +21,7 @@ equal batch ``seg2_closing(angles, fs, params)``, segment for segment and ``clos
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -173,11 +174,15 @@ class IncrementalSeg2:
         n = tt.shape[0]
         if n == 0:
             return []
-        if not (np.isfinite(xx).all() and np.isfinite(tt).all()):
+        if n == 1:  # the live path: scalar checks cost less than two array reductions
+            finite = math.isfinite(tt[0]) and all(map(math.isfinite, xx[0].tolist()))
+        else:
+            finite = bool(np.isfinite(xx).all() and np.isfinite(tt).all())
+        if not finite:
             bad = int(np.flatnonzero(~(np.isfinite(tt) & np.all(np.isfinite(xx), axis=1)))[0])
             raise SegmentationError(
                 f"IncrementalSeg2.push: sample {self.samples_seen + bad} is not finite "
-                f"(t={tt[bad]!r}, angles={xx[bad].tolist()!r})"
+                f"(t={float(tt[bad])!r}, angles={xx[bad].tolist()!r})"
             )
         if n == 1:
             return self._push_one(float(tt[0]), xx[0])
