@@ -195,3 +195,42 @@ def test_sample_by_sample_equals_whole_with_dropped_rows(kind: str | None) -> No
     assert inc == ref_inc
     assert one.frames_out == whole.frames_out
     assert one.incomplete_count == whole.incomplete_count
+
+
+@pytest.mark.parametrize("kind", [None, "euler", "quaternion"])
+def test_frame_by_frame_chunks_equal_whole(kind: str | None) -> None:
+    # a live read returns one cycle's records: 4-record chunks, aligned to frames until a
+    # dropped record shifts them (then a chunk spans two groups)
+    rec = stream(12, drop=(21,))
+    ori = rec.orientation
+    assert ori is not None
+    use = None if kind is None else (ori[:, :3] if kind == "euler" else ori)
+    whole = FrameAssembler(4, kind)  # type: ignore[arg-type]
+    ref = whole.push(rec.t, rec.station, rec.xyz, use)
+    asm = FrameAssembler(4, kind)  # type: ignore[arg-type]
+    outs = []
+    for a in range(0, len(rec), 4):
+        t, sta, xyz = (
+            rec.t[a : a + 4].copy(),
+            rec.station[a : a + 4].copy(),
+            rec.xyz[a : a + 4].copy(),
+        )
+        o = None if use is None else use[a : a + 4].copy()
+        outs.append(asm.push(t, sta, xyz, o))
+        # the frames are the assembler's own: a reader that reuses its buffers changes nothing
+        t[:] = -1.0
+        xyz[:] = -1.0
+        if o is not None:
+            o[:] = -1.0
+    got = Frames.concatenate([x.frames for x in outs])
+    assert np.array_equal(got.t, ref.frames.t)
+    assert np.array_equal(got.positions, ref.frames.positions)
+    assert np.array_equal(got.station_t, ref.frames.station_t)
+    if kind is None:
+        assert got.orientation is None
+    else:
+        assert got.orientation is not None
+        assert ref.frames.orientation is not None
+        assert np.array_equal(got.orientation, ref.frames.orientation)
+    assert [i for x in outs for i in x.incomplete] == list(ref.incomplete)
+    assert asm.frames_out == len(ref.frames) == 11

@@ -83,6 +83,7 @@ class FrameAssembler:
         self.stations = stations
         self.orientation_kind: OrientationKind | None = orientation_kind
         self._k = 0 if orientation_kind is None else (3 if orientation_kind == "euler" else 4)
+        self._one_frame = list(range(1, stations + 1))
         self.reset()
 
     def reset(self) -> None:
@@ -217,6 +218,23 @@ class FrameAssembler:
         elif orientation is not None:
             return None
         st_l: list[int] = station.tolist()
+        if st_l == self._one_frame and not self._pt:
+            # exactly one whole frame and nothing in progress (a live read of one cycle):
+            # the frame is the chunk itself, as _add would build it (same values, copied)
+            station_t = np.array(t, dtype=np.float64)[np.newaxis, :]
+            self.frames_out += 1
+            frames = Frames(
+                t=station_t[:, 0].copy(),
+                positions=np.array(xyz, dtype=np.float64)[np.newaxis],
+                station_t=station_t,
+                orientation=(
+                    np.array(ori_rows, dtype=np.float64)[np.newaxis]
+                    if ori_rows is not None
+                    else None
+                ),
+                orientation_kind=self.orientation_kind,
+            )
+            return AssembledFrames(frames, ())
         s = self.stations
         for x in st_l:
             if not 1 <= x <= s:
