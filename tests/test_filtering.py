@@ -16,6 +16,7 @@ from streamprim.primitives.filtering import (
     causal,
     group_delay_s,
     group_delay_samples,
+    steady_state_zi,
     zero_phase,
 )
 from streamprim.stages.filter import CausalButterworth
@@ -160,3 +161,17 @@ def test_batch_functions_reject_bad_input() -> None:
     bad[3, 1] = np.inf
     with pytest.raises(SegmentationError, match="sample 3, column 1"):
         zero_phase(bad)
+
+
+def test_designs_are_scipys_and_each_caller_gets_its_own_copy() -> None:
+    # designs and settled states are computed once per (order, cutoff) and shared: the
+    # values are scipy's, and what one caller does to its array reaches no other
+    sos = butterworth_sos(8, 0.3)
+    assert np.array_equal(sos, signal.butter(8, 0.3, btype="lowpass", output="sos"))
+    sos[0, 0] = 99.0
+    assert butterworth_sos(8, 0.3)[0, 0] != 99.0
+    first = np.array([1.5, -20.0, 33.3, 7.0])
+    ref = signal.sosfilt_zi(butterworth_sos())[:, :, None] * first[None, None, :]
+    assert np.array_equal(steady_state_zi(butterworth_sos(), first), ref)
+    with pytest.raises(ValueError, match="n_sections, 6"):
+        steady_state_zi(np.zeros((2, 5)), first)

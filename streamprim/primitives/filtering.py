@@ -20,6 +20,8 @@ Two ways to apply it:
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import numpy.typing as npt
 from scipy import signal
@@ -57,8 +59,29 @@ def butterworth_sos(order: int = DEFAULT_ORDER, cutoff: float = DEFAULT_CUTOFF) 
             f"filter cutoff is a fraction of the Nyquist frequency and must lie in (0, 1), "
             f"got {cutoff!r}"
         )
-    sos = signal.butter(int(order), cutoff_f, btype="lowpass", output="sos")
-    return np.ascontiguousarray(sos, dtype=np.float64)
+    return _design(int(order), cutoff_f).copy()
+
+
+@functools.lru_cache(maxsize=32)
+def _design(order: int, cutoff: float) -> FloatArray:
+    """The sections of one design, read-only (a design costs about 1.5 ms, and every stream
+    and every recording filtered asks for one)."""
+    sos = np.ascontiguousarray(
+        signal.butter(order, cutoff, btype="lowpass", output="sos"), dtype=np.float64
+    )
+    sos.flags.writeable = False
+    return sos
+
+
+@functools.lru_cache(maxsize=32)
+def _unit_zi(sos_bytes: bytes, sections: int) -> FloatArray:
+    """``sosfilt_zi`` of the sections given by their bytes, read-only (0.8 ms a call)."""
+    zi = np.asarray(
+        signal.sosfilt_zi(np.frombuffer(sos_bytes, dtype=np.float64).reshape(sections, 6)),
+        dtype=np.float64,
+    )
+    zi.flags.writeable = False
+    return zi
 
 
 def steady_state_zi(sos: FloatArray, first: FloatArray) -> FloatArray:
@@ -71,7 +94,13 @@ def steady_state_zi(sos: FloatArray, first: FloatArray) -> FloatArray:
     Returns:
         ``zi``, shape ``(s, 2, c)``, as ``scipy.signal.sosfilt(..., axis=0)`` wants it.
     """
-    zi_unit = signal.sosfilt_zi(sos)  # (s, 2): state for a unit step already settled
+    sos_ = np.ascontiguousarray(sos, dtype=np.float64)
+    # (s, 2): the state of a unit step already settled
+    zi_unit = (
+        _unit_zi(sos_.tobytes(), sos_.shape[0])
+        if sos_.ndim == 2 and sos_.shape[1] == 6
+        else signal.sosfilt_zi(sos_)  # not sections: scipy says what is wrong
+    )
     return np.ascontiguousarray(
         zi_unit[:, :, np.newaxis] * np.asarray(first, dtype=np.float64)[np.newaxis, np.newaxis, :]
     )
