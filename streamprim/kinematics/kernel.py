@@ -281,9 +281,8 @@ def _gn(
 
 
 @jit
-def _resid(a: A, px: T4, py: T4, pz: T4, r: T, er: float) -> float:
-    """RMS model-to-sensor distance (cm); ``p`` shoulder-relative (inverse._resid)."""
-    mx, mz, _, _ = _model(a, er)
+def _sq_misfit(a: A, px: T4, py: T4, pz: T4, r: T, mx: T4, mz: T4) -> float:
+    """Sum over the sensors of ``|m_k - R^T p_k|^2`` (cm^2), model points ``(mx, my, mz)``."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
     acc = 0.0
     for k in range(4):
@@ -292,7 +291,14 @@ def _resid(a: A, px: T4, py: T4, pz: T4, r: T, er: float) -> float:
         ez = mz[k] - (r02 * px[k] + r12 * py[k] + r22 * pz[k])
         v = ex * ex + ey * ey + ez * ez
         acc = v if k == 0 else acc + v
-    return math.sqrt(acc * 0.25)
+    return acc
+
+
+@jit
+def _resid(a: A, px: T4, py: T4, pz: T4, r: T, er: float) -> float:
+    """RMS model-to-sensor distance (cm); ``p`` shoulder-relative (inverse._resid)."""
+    mx, mz, _, _ = _model(a, er)
+    return math.sqrt(_sq_misfit(a, px, py, pz, r, mx, mz) * 0.25)
 
 
 @jit
@@ -352,14 +358,7 @@ def _start(a: A, px: T4, py: T4, pz: T4) -> tuple[T, float]:
             ep1[2] * em1[1] + ep2[2] * em2[1] + ep3[2] * em3[1],
             ep1[2] * em1[2] + ep2[2] * em2[2] + ep3[2] * em3[2],
         )
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rr
-        cost = 0.0
-        for k in range(4):
-            e0 = mx[k] - (r00 * px[k] + r10 * py[k] + r20 * pz[k])
-            e1 = a[_MYS + k] - (r01 * px[k] + r11 * py[k] + r21 * pz[k])
-            e2 = mz[k] - (r02 * px[k] + r12 * py[k] + r22 * pz[k])
-            v2 = e0 * e0 + e1 * e1 + e2 * e2
-            cost = v2 if k == 0 else cost + v2
+        cost = _sq_misfit(a, px, py, pz, rr, mx, mz)
         if c == 0 or cost < best_cost:  # NaN never wins: the first candidate stays
             best_r, best_er, best_cost = rr, er, cost
     return best_r, best_er
