@@ -38,15 +38,15 @@ ENV MUJOCO_GL=egl \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
 COPY --from=build /wheels /wheels
-# the last line compiles the IK kernel into the image, into NUMBA_CACHE_DIR (handed to the
-# unprivileged user below: numba only reads a cache folder it can write), so that a
-# container starts without compiling
+# the last line compiles every per-frame kernel (IK, filter, alignment, spline) into the
+# image, into NUMBA_CACHE_DIR (handed to the unprivileged user below: numba only reads a
+# cache folder it can write), so that a container starts without compiling
 ENV NUMBA_CACHE_DIR=/var/cache/streamprim/numba
 RUN set -eu; whl="$(ls /wheels/streamprim-*.whl)"; \
     pip install "${whl}[${EXTRAS}]"; \
     rm -rf /wheels; \
     streamprim --version; \
-    python -c "from streamprim.kinematics.inverse import warm_up; warm_up()"
+    python -c "from streamprim.service.pipeline import warm_up; warm_up()"
 
 # A dedicated unprivileged user. Group dialout owns serial devices on Debian (GID 20);
 # when the host's dialout has another GID, add it at run time (`--group-add <gid>`,
