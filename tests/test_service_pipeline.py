@@ -7,6 +7,7 @@ import asyncio
 import json
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import jsonschema
@@ -359,3 +360,43 @@ def test_trackers_of_one_process_run_together_and_each_gets_its_own_segments() -
         assert [_strip_rate(comparable(m)) for m in col.segments] == [
             _strip_rate(comparable(m)) for m in want
         ]
+
+
+def test_kernel_warm_up_says_when_it_is_compiling(monkeypatch: pytest.MonkeyPatch) -> None:
+    # a warm-up that outlasts COMPILE_NOTICE_S (a first run, compiling) is announced once,
+    # while the event loop goes on; a quick one (the kernels already loaded) is not
+    import streamprim.service.pipeline as pl
+
+    notices: list[str] = []
+    loop_turns = [0]
+
+    async def run() -> float:
+        async def ticker() -> None:
+            while True:
+                loop_turns[0] += 1
+                await asyncio.sleep(0.001)
+
+        tick = asyncio.create_task(ticker())
+        try:
+            return await pl.warm_up_async(lambda: notices.append("compiling"))
+        finally:
+            tick.cancel()
+
+    asyncio.run(run())  # loads the kernels (compiles them if the cache is cold)
+    notices.clear()
+    asyncio.run(run())
+    assert notices == []
+
+    release = threading.Event()
+    monkeypatch.setattr(pl, "warm_up", lambda: release.wait(5))
+    monkeypatch.setattr(pl, "COMPILE_NOTICE_S", 0.05)
+
+    async def slow() -> float:
+        asyncio.get_running_loop().call_later(0.3, release.set)
+        return await run()
+
+    loop_turns[0] = 0
+    took = asyncio.run(slow())
+    assert notices == ["compiling"]
+    assert took >= 0.3
+    assert loop_turns[0] > 20  # the loop went on meanwhile

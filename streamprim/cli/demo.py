@@ -379,7 +379,7 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
     from streamprim.publish.subscriber import SegmentEvent, StatusEvent, Subscriber
     from streamprim.service.daemon import TrackerJob, serve
     from streamprim.service.listeners import PublisherListener
-    from streamprim.service.pipeline import Listener, TrackerPipeline, load_model
+    from streamprim.service.pipeline import Listener, TrackerPipeline, load_model, warm_up_async
 
     out: Path = args.out
     seconds = float(args.seconds)
@@ -454,6 +454,12 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
                 stations=source.stations,
                 orientation_kind=source.orientation_kind,
                 source=source.description,
+            )
+            await warm_up_async(
+                lambda: console.say(
+                    "Compiling streamprim's per-frame kernels (the first run after an install "
+                    "does this once: about half a minute) ..."
+                )
             )
             _warm_up(pipeline, model)
             probe.calibrated = lambda: pipeline.ik.calibration_ is not None

@@ -23,11 +23,12 @@ from dataclasses import dataclass
 from streamprim.errors import StreamprimError
 from streamprim.service.batching import StepBatcher
 from streamprim.service.pipeline import (
+    COMPILE_NOTICE_S,
     Counters,
     Listener,
     TrackerPipeline,
     run_tracker,
-    warm_up,
+    warm_up_async,
 )
 from streamprim.service.sources import Source
 
@@ -104,7 +105,13 @@ async def serve(
 
     # the compiled kernels load (or compile, once per install) now, not on a tracker's
     # first frame or segment
-    warm_up()
+    took = await warm_up_async(
+        lambda: log.info(
+            "compiling the per-frame kernels (once per install: about half a minute) ..."
+        )
+    )
+    if took > COMPILE_NOTICE_S:
+        log.info("per-frame kernels ready after %.0f s", took)
     # what exists now (modules, the model, the stages) lives as long as the service: keep it
     # out of the garbage collector's full passes, which would scan it all and stall every
     # tracker (measured: 100 ms pauses with 30 trackers, the cause of the p99 latency)

@@ -316,6 +316,24 @@ def warm_up() -> None:
     ik._align(Frames(t=t, positions=np.zeros((6, 4, 3)), station_t=st))
 
 
+COMPILE_NOTICE_S = 1.0
+"""A :func:`warm_up` that takes longer than this is compiling (the first run after an
+install, or after numba's cache was cleared): :func:`warm_up_async` says so."""
+
+
+async def warm_up_async(notice: Callable[[], None] | None = None) -> float:
+    """:func:`warm_up` in a worker thread, so that the event loop goes on meanwhile; calls
+    ``notice`` once if it is still running after :data:`COMPILE_NOTICE_S` (it is compiling:
+    about half a minute on a 2-core machine, once per install). Returns the seconds taken."""
+    t0 = time.perf_counter()
+    task = asyncio.ensure_future(asyncio.to_thread(warm_up))
+    done, _ = await asyncio.wait({task}, timeout=COMPILE_NOTICE_S)
+    if not done and notice is not None:
+        notice()
+    await task
+    return time.perf_counter() - t0
+
+
 def push_many(
     pipes: Sequence[TrackerPipeline], chunks: Sequence[StationChunk]
 ) -> list[StepOutput | StreamprimError]:
