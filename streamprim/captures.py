@@ -88,14 +88,12 @@ def decoded_to_recording(
     station = table.station[idx]
     stations = int(max(dec.formats))
     groups = group_stations(station, stations)
-    rows = np.concatenate(
-        [
-            np.arange(a, b)
-            for a, b, ok in zip(groups.starts, groups.ends, groups.complete, strict=True)
-            if ok
-        ]
-        or [np.zeros(0, np.intp)]
-    ).astype(np.intp)
+    # the rows of the complete groups, in order: each group's start repeated over its
+    # length, plus the position within it (one pass, not an arange per frame)
+    starts = groups.starts[groups.complete].astype(np.intp)
+    lengths = (groups.ends[groups.complete] - groups.starts[groups.complete]).astype(np.intp)
+    first_out = np.cumsum(lengths) - lengths  # where each group's rows begin in the output
+    rows = np.repeat(starts - first_out, lengths) + np.arange(int(lengths.sum()), dtype=np.intp)
     left["incomplete_frames"] = int(len(idx) - len(rows))
     sel = idx[rows]
     meta = {

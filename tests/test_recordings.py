@@ -1,4 +1,5 @@
-"""The CSV recording contract: reading, refusing bad input, writing, round trips."""
+"""The CSV recording contract: reading, refusing bad input, writing, round trips; raw
+captures as recordings."""
 
 from __future__ import annotations
 
@@ -413,3 +414,31 @@ def test_the_first_bad_line_is_reported_whatever_its_kind(
     with pytest.raises(RecordingError) as info:
         read_recording(write(tmp_path, text))
     assert (info.value.line, info.value.field) == (line, field)
+
+
+def test_a_capture_keeps_the_rows_of_its_complete_frames_only(tmp_path: Path) -> None:
+    # a 4-station capture with records missing here and there: the recording made of it
+    # holds exactly the rows of the complete frames, in order, and counts the others
+    from streamprim.captures import read_capture
+    from streamprim.recordings import Recording, group_stations
+    from streamprim.service.sources import write_capture_of
+
+    rng = np.random.default_rng(7)
+    n = 4 * 60
+    keep = np.ones(n, bool)
+    keep[[0, 5, 6, 17, 130, 131, 132, 133, 239]] = False
+    rec = Recording(
+        t=(np.arange(n) / 120.0)[keep],
+        station=np.tile(np.arange(1, 5), 60)[keep],
+        xyz=np.round(rng.normal(0.0, 30.0, (n, 3)), 2)[keep],
+    )
+    path = tmp_path / "gaps.capture"
+    write_capture_of(rec, path, chunk_records=3)
+    got, left, _ = read_capture(path)
+    g = group_stations(rec.station, 4)
+    rows = [i for a, b, ok in zip(g.starts, g.ends, g.complete, strict=True) if ok
+            for i in range(a, b)]  # fmt: skip
+    assert len(got) == len(rows) == 4 * 55
+    assert np.array_equal(got.station, rec.station[rows])
+    assert np.allclose(got.xyz, rec.xyz[rows], atol=0.006)  # the ASCII record's 2 decimals
+    assert left == {"flagged": 0, "incomplete_frames": len(rec) - len(rows)}
