@@ -46,10 +46,15 @@ def feed(rec: Recording, cuts: list[int]) -> tuple[Frames, list[IncompleteFrame]
     return frames, inc
 
 
-def same_frames(a: Frames, b: Frames) -> None:
+def same_frames(a: Frames, b: Frames, kind: str | None = "quaternion") -> None:
+    """The same frames; with orientation unless ``kind`` is None (then neither has any)."""
     assert np.array_equal(a.t, b.t)
     assert np.array_equal(a.positions, b.positions)
     assert np.array_equal(a.station_t, b.station_t)
+    if kind is None:
+        assert a.orientation is None
+        assert b.orientation is None
+        return
     assert a.orientation is not None
     assert b.orientation is not None
     assert np.array_equal(a.orientation, b.orientation)
@@ -185,13 +190,7 @@ def test_sample_by_sample_equals_whole_with_dropped_rows(kind: str | None) -> No
     outs.append(one.flush())
     frames = Frames.concatenate([o.frames for o in outs if len(o.frames)])
     inc = [x for o in outs for x in o.incomplete]
-    assert np.array_equal(frames.t, ref.frames.t)
-    assert np.array_equal(frames.positions, ref.frames.positions)
-    assert np.array_equal(frames.station_t, ref.frames.station_t)
-    if kind is None:
-        assert frames.orientation is None
-    else:
-        assert np.array_equal(frames.orientation, ref.frames.orientation)  # type: ignore[arg-type]
+    same_frames(frames, ref.frames, kind)
     assert inc == ref_inc
     assert one.frames_out == whole.frames_out
     assert one.incomplete_count == whole.incomplete_count
@@ -222,15 +221,6 @@ def test_frame_by_frame_chunks_equal_whole(kind: str | None) -> None:
         xyz[:] = -1.0
         if o is not None:
             o[:] = -1.0
-    got = Frames.concatenate([x.frames for x in outs])
-    assert np.array_equal(got.t, ref.frames.t)
-    assert np.array_equal(got.positions, ref.frames.positions)
-    assert np.array_equal(got.station_t, ref.frames.station_t)
-    if kind is None:
-        assert got.orientation is None
-    else:
-        assert got.orientation is not None
-        assert ref.frames.orientation is not None
-        assert np.array_equal(got.orientation, ref.frames.orientation)
+    same_frames(Frames.concatenate([x.frames for x in outs]), ref.frames, kind)
     assert [i for x in outs for i in x.incomplete] == list(ref.incomplete)
     assert asm.frames_out == len(ref.frames) == 11

@@ -368,35 +368,31 @@ def test_kernel_warm_up_says_when_it_is_compiling(monkeypatch: pytest.MonkeyPatc
     import streamprim.service.pipeline as pl
 
     notices: list[str] = []
-    loop_turns = [0]
-
-    async def run() -> float:
-        async def ticker() -> None:
-            while True:
-                loop_turns[0] += 1
-                await asyncio.sleep(0.001)
-
-        tick = asyncio.create_task(ticker())
-        try:
-            return await pl.warm_up_async(lambda: notices.append("compiling"))
-        finally:
-            tick.cancel()
-
-    asyncio.run(run())  # loads the kernels (compiles them if the cache is cold)
+    asyncio.run(pl.warm_up_async(lambda: notices.append("compiling")))  # loads the kernels
     notices.clear()
-    asyncio.run(run())
+    asyncio.run(pl.warm_up_async(lambda: notices.append("compiling")))
     assert notices == []
 
+    # a warm-up that only ends when the event loop lets it: it must run in its own thread,
+    # and the notice must come while it is still running
     release = threading.Event()
-    monkeypatch.setattr(pl, "warm_up", lambda: release.wait(5))
-    monkeypatch.setattr(pl, "COMPILE_NOTICE_S", 0.05)
+
+    def slow_warm_up() -> None:
+        if not release.wait(10):
+            raise TimeoutError("the event loop never released the warm-up")
+
+    monkeypatch.setattr(pl, "warm_up", slow_warm_up)
+    monkeypatch.setattr(pl, "COMPILE_NOTICE_S", 0.0)
 
     async def slow() -> float:
-        asyncio.get_running_loop().call_later(0.3, release.set)
-        return await run()
+        loop = asyncio.get_running_loop()
 
-    loop_turns[0] = 0
-    took = asyncio.run(slow())
+        def notice() -> None:
+            notices.append("compiling")
+            loop.call_soon(release.set)  # runs only if the loop is free meanwhile
+
+        return await pl.warm_up_async(notice)
+
+    asyncio.run(slow())
     assert notices == ["compiling"]
-    assert took >= 0.3
-    assert loop_turns[0] > 20  # the loop went on meanwhile
+    assert release.is_set()

@@ -220,21 +220,11 @@ class FrameAssembler:
         st_l: list[int] = station.tolist()
         if st_l == self._one_frame and not self._pt:
             # exactly one whole frame and nothing in progress (a live read of one cycle):
-            # the frame is the chunk itself, as _add would build it (same values, copied)
-            station_t = np.array(t, dtype=np.float64)[np.newaxis, :]
+            # the frame is the chunk itself (copied)
             self.frames_out += 1
-            frames = Frames(
-                t=station_t[:, 0].copy(),
-                positions=np.array(xyz, dtype=np.float64)[np.newaxis],
-                station_t=station_t,
-                orientation=(
-                    np.array(ori_rows, dtype=np.float64)[np.newaxis]
-                    if ori_rows is not None
-                    else None
-                ),
-                orientation_kind=self.orientation_kind,
+            return AssembledFrames(
+                self._frames([t], [xyz], None if ori_rows is None else [ori_rows]), ()
             )
-            return AssembledFrames(frames, ())
         s = self.stations
         for x in st_l:
             if not 1 <= x <= s:
@@ -284,15 +274,22 @@ class FrameAssembler:
                 return self._empty
             return AssembledFrames(self._empty.frames, tuple(incomplete))
         self.frames_out += len(done_t)
-        station_t = np.array(done_t, dtype=np.float64)
-        frames = Frames(
-            t=station_t[:, 0].copy(),
-            positions=np.array(done_xyz, dtype=np.float64),
-            station_t=station_t,
-            orientation=np.array(done_ori, dtype=np.float64) if ori_l is not None else None,
+        return AssembledFrames(
+            self._frames(done_t, done_xyz, done_ori if ori_l is not None else None),
+            tuple(incomplete),
+        )
+
+    def _frames(self, station_t: ArrayLike, xyz: ArrayLike, ori: ArrayLike | None) -> Frames:
+        """Frames from each frame's station times ``(n, s)``, positions ``(n, s, 3)`` and
+        orientations ``(n, s, k)`` (lists or arrays; copied)."""
+        st = np.array(station_t, dtype=np.float64)
+        return Frames(
+            t=st[:, 0].copy(),
+            positions=np.array(xyz, dtype=np.float64),
+            station_t=st,
+            orientation=None if ori is None else np.array(ori, dtype=np.float64),
             orientation_kind=self.orientation_kind,
         )
-        return AssembledFrames(frames, tuple(incomplete))
 
     def push_sample(
         self,
