@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import pwd
 import shutil
+import signal
 import socket
 import subprocess
 import threading
@@ -68,7 +70,11 @@ class Mosquitto:
             f"persistence_location {self.workdir}/\n"
             "autosave_interval 1\n"
             "max_queued_messages 100000\n"
-            f"log_dest file {self.workdir}/mosquitto.log\n" + self.extra_conf
+            f"log_dest file {self.workdir}/mosquitto.log\n"
+            # Started as root, Mosquitto drops to the 'mosquitto' user, which cannot write
+            # this test's private directory: no store would be saved, no log written, and
+            # a durable session would not survive a restart. Stay the user we are.
+            f"user {pwd.getpwuid(os.geteuid()).pw_name}\n" + self.extra_conf
         )
         self.proc = subprocess.Popen(
             [binary, "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
@@ -87,6 +93,30 @@ class Mosquitto:
             except OSError:
                 tick.wait(0.02)
         raise RuntimeError("mosquitto did not start listening within 10 s")
+
+    @property
+    def store(self) -> Path:
+        return self.workdir / "mosquitto.db"
+
+    def save(self, timeout: float = 5.0) -> None:
+        """Have the broker write its persistent store now (SIGUSR1) and wait until it has.
+
+        What a killed broker brings back is what its last save held; a test that kills it
+        saves first, as the autosave would have done in a broker that ran for a while.
+        """
+        if self.proc is None or self.proc.poll() is not None:
+            raise RuntimeError("save(): the broker is not running")
+
+        def stamp() -> tuple[int, int] | None:
+            try:
+                st = self.store.stat()
+            except FileNotFoundError:
+                return None
+            return (st.st_ino, st.st_mtime_ns)
+
+        before = stamp()
+        self.proc.send_signal(signal.SIGUSR1)
+        wait_until(lambda: stamp() not in (None, before), timeout, f"{self.store} to be saved")
 
     def stop(self) -> None:
         if self.proc is not None and self.proc.poll() is None:

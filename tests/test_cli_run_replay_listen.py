@@ -189,7 +189,7 @@ def test_run_with_refused_credentials_stops_before_opening_the_port(tmp_path: Pa
     passwd = tmp_path / "passwd"
     subprocess.run(["mosquitto_passwd", "-c", "-b", str(passwd), "ops", "right"], check=True)
     broker = Mosquitto(
-        workdir=tmp_path, allow_anonymous=False, extra_conf=f"password_file {passwd}\nuser root\n"
+        workdir=tmp_path, allow_anonymous=False, extra_conf=f"password_file {passwd}\n"
     )
     broker.start()
     try:

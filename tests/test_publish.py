@@ -6,7 +6,6 @@ import asyncio
 import contextlib
 import json
 import logging
-import os
 import selectors
 import socket
 import subprocess
@@ -266,13 +265,16 @@ def test_broker_killed_and_restarted_mid_stream_loses_no_seq(mosquitto: Mosquitt
             tracker="arm1",
             kinds=("segment",),
             client_id="t-kill",
-            backoff_s=0.02,
-            backoff_max_s=0.2,
+            # back after the publisher: what it publishes first waits in the durable session
+            backoff_s=0.5,
+            backoff_max_s=0.5,
         )
         async with Collector(sub) as col, TrackerPublisher(broker, "arm1", fast()) as pub:
             for i in range(20):
                 pub.submit(seg(i))
             await col.until(lambda: len(col.segments) == 20)
+            # it crashes after an autosave that holds the subscriber's durable session
+            await asyncio.to_thread(mosquitto.save)
             await asyncio.to_thread(mosquitto.kill)
             await wait_for(lambda: not pub.connected, asyncio.Event())
             for i in range(20, 40):  # produced while the broker is down
@@ -284,7 +286,9 @@ def test_broker_killed_and_restarted_mid_stream_loses_no_seq(mosquitto: Mosquitt
             await col.until(lambda: {m.seq for m in col.segments} >= set(range(60)))
             assert pub.reconnects >= 1
         assert sorted({m.seq for m in col.segments}) == list(range(60))
-        # at-least-once, and never out of order within what was delivered
+        # at-least-once, and (copies dropped) never out of order
+        seqs = [m.seq for m in col.segments]
+        assert seqs == sorted(seqs)
         for d in col.raw:
             jsonschema.validate(d, SCHEMA)
 
@@ -352,16 +356,12 @@ def test_malformed_messages_are_skipped(mosquitto: Mosquitto) -> None:
     asyncio.run(main())
 
 
-# Mosquitto started as root drops to user "mosquitto", which cannot read pytest's tmp dirs
-ROOT = "user root\n" if hasattr(os, "geteuid") and os.geteuid() == 0 else ""
-
-
 @pytest.mark.broker
 def test_refused_credentials_are_a_clear_error(tmp_path: Path) -> None:
     passwd = tmp_path / "passwd"
     subprocess.run(["mosquitto_passwd", "-c", "-b", str(passwd), "ops", "right"], check=True)
     broker = Mosquitto(
-        workdir=tmp_path, allow_anonymous=False, extra_conf=f"password_file {passwd}\n" + ROOT
+        workdir=tmp_path, allow_anonymous=False, extra_conf=f"password_file {passwd}\n"
     )
     broker.start()
     try:

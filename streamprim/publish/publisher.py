@@ -538,9 +538,7 @@ class TrackerPublisher:
             finally:
                 wake.cancel()
             if disconnected.done():
-                import aiomqtt
-
-                raise aiomqtt.MqttError("connection lost")
+                raise _lost(disconnected, "connection lost")
 
     async def _deliver(
         self, client: aiomqtt.Client, batch: list[_Item], disconnected: asyncio.Future[None]
@@ -566,7 +564,7 @@ class TrackerPublisher:
             gathered.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await gathered
-            raise aiomqtt.MqttError("connection lost while delivering segments")
+            raise _lost(disconnected, "connection lost while delivering segments")
         errors = [r for r in gathered.result() if isinstance(r, BaseException)]
         if errors:
             raise aiomqtt.MqttError(f"delivery failed: {errors[0]}")
@@ -601,3 +599,16 @@ class TrackerPublisher:
         }
         with contextlib.suppress(Exception):  # QoS 0 display data: never worth a failure
             await client.publish(str(Topic.angles(self.tracker)), json.dumps(payload), qos=0)
+
+
+def _lost(disconnected: asyncio.Future[None], what: str) -> Exception:
+    """The error for a dropped connection, with the client's own reason as its cause.
+
+    Reading the reason also marks it retrieved: aiomqtt leaves it unread when the client
+    exits already disconnected, and asyncio would log "Future exception was never retrieved".
+    """
+    import aiomqtt
+
+    err = aiomqtt.MqttError(what)
+    err.__cause__ = disconnected.exception()
+    return err
