@@ -25,9 +25,12 @@ By default the first bad line fails the read with a :class:`RecordingError` nami
 line, field and value. With ``skip_bad=True`` bad lines (and the rows of incomplete frames)
 are dropped and counted in :attr:`Recording.skipped`; nothing is dropped silently.
 
-Reading is vectorised (``np.loadtxt``'s C parser on the data lines); only when that fails
-does a line-by-line pass run, to locate the error or, with ``skip_bad``, to keep the good
-lines. An hour at 30 Hz with four stations (~430k rows) reads in well under a second here.
+Reading takes one of three paths, each giving the same values (the correctly rounded double
+of each number's text). A file whose data lines are all plain numbers (no blank lines or
+comments among them) is parsed in one compiled pass (:mod:`streamprim.csvscan`: 72,000 rows
+in about 15 ms here); otherwise ``np.loadtxt``'s C parser reads the data lines; only when
+that fails does a line-by-line pass run, to locate the error or, with ``skip_bad``, to keep
+the good lines.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from streamprim.csvscan import scan_rows
 from streamprim.errors import RecordingError
 
 log = logging.getLogger(__name__)
@@ -393,42 +397,97 @@ def _parse_slow(
     return arr, lines[np.array(keep, dtype=np.intp)], problems
 
 
-def parse_recording(text: str, *, source: str = "<string>", skip_bad: bool = False) -> Recording:
-    """Parse recording CSV text (see the module docstring); ``source`` names it in errors."""
-    path = source
-    all_lines = text.splitlines()
+def _metadata_line(stripped: str, metadata: dict[str, str]) -> None:
+    body = stripped[1:].strip()
+    if "=" in body:
+        k, v = body.split("=", 1)
+        metadata[k.strip()] = v.strip()
+
+
+def _split_lines(text: str) -> tuple[dict[str, str], int | None, str, list[str], list[int]]:
+    """Every line: metadata, the header's index and text, the data lines and their numbers."""
     metadata: dict[str, str] = {}
     header_at: int | None = None
+    header = ""
     data: list[str] = []
     data_ln: list[int] = []
-    # one cheap pass splits comments / header / data and keeps 1-based line numbers
-    for i, raw in enumerate(all_lines):
+    for i, raw in enumerate(text.splitlines()):
         stripped = raw.strip()
         if not stripped:
             continue
         if stripped[0] == "#":
-            body = stripped[1:].strip()
-            if "=" in body:
-                k, v = body.split("=", 1)
-                metadata[k.strip()] = v.strip()
+            _metadata_line(stripped, metadata)
             continue
         if header_at is None:
-            header_at = i
+            header_at, header = i, raw
             continue
         data.append(raw)
         data_ln.append(i + 1)
-    if header_at is None:
-        raise RecordingError(
-            "no header line: expected t,station,x,y,z (the file has no data either)", path=path
-        )
-    kind = _parse_header(all_lines[header_at], path, header_at + 1)
-    columns = columns_for(kind)
-    lines = np.array(data_ln, dtype=np.intp)
+    return metadata, header_at, header, data, data_ln
+
+
+_OTHER_BREAKS = frozenset("\r\x0b\x0c\x1c\x1d\x1e")  # str.splitlines' ASCII line breaks
+
+
+def _split_head(text: str) -> tuple[dict[str, str], int, str, int] | None:
+    """The lines up to the header: metadata, the header's index and text, and where the
+    data starts; None unless the rest can go to :func:`scan_rows` (ASCII, no comments)."""
+    if not text.isascii():
+        return None
+    metadata: dict[str, str] = {}
+    pos = 0
+    i = 0
+    while True:
+        nl = text.find("\n", pos)
+        if nl < 0:
+            return None  # no data after the header: the general path says what is wrong
+        raw = text[pos : nl - 1] if nl > pos and text[nl - 1] == "\r" else text[pos:nl]
+        if not _OTHER_BREAKS.isdisjoint(raw):
+            return None
+        stripped = raw.strip()
+        if stripped and stripped[0] == "#":
+            _metadata_line(stripped, metadata)
+        elif stripped:
+            if text.find("#", nl) >= 0:
+                return None
+            return metadata, i, raw, nl + 1
+        pos, i = nl + 1, i + 1
+
+
+def parse_recording(text: str, *, source: str = "<string>", skip_bad: bool = False) -> Recording:
+    """Parse recording CSV text (see the module docstring); ``source`` names it in errors."""
+    path = source
+    head = _split_head(text)
+    arr: FloatArray | None = None
+    if head is not None:
+        metadata, header_at, header, data_at = head
+        kind = _parse_header(header, path, header_at + 1)
+        columns = columns_for(kind)
+        arr = scan_rows(text[data_at:].encode("ascii"), len(columns))
+    if arr is not None:
+        # every line after the header is a data line
+        lines = np.arange(header_at + 2, header_at + 2 + len(arr), dtype=np.intp)
+        n_data = len(arr)
+    else:
+        # the general path: blank lines, comments among the data, bad lines
+        metadata, found, header, data, data_ln = _split_lines(text)
+        if found is None:
+            raise RecordingError(
+                "no header line: expected t,station,x,y,z (the file has no data either)",
+                path=path,
+            )
+        header_at = found
+        kind = _parse_header(header, path, header_at + 1)
+        columns = columns_for(kind)
+        lines = np.array(data_ln, dtype=np.intp)
+        n_data = len(data)
 
     scale = 1.0
     units = metadata.get("units", "cm").strip().lower()
     if units not in UNITS_TO_CM:
-        ln = next((i + 1 for i, r in enumerate(all_lines) if "units" in r and "#" in r), None)
+        ln = next(
+            (i + 1 for i, r in enumerate(text.splitlines()) if "units" in r and "#" in r), None
+        )
         raise RecordingError(
             f"unknown units {metadata['units']!r}: expected one of {', '.join(UNITS_TO_CM)}",
             path=path,
@@ -444,8 +503,9 @@ def parse_recording(text: str, *, source: str = "<string>", skip_bad: bool = Fal
 
     problems: list[_Problem] = []
     parse_problem: _Problem | None = None
-    arr: FloatArray
-    if not data:
+    if arr is not None:
+        pass
+    elif not data:
         arr = np.zeros((0, len(columns)))
     else:
         try:
@@ -469,7 +529,7 @@ def parse_recording(text: str, *, source: str = "<string>", skip_bad: bool = Fal
             fp = _frame_problem_before(arr[:, 1], lines, metadata)
             p = fp if fp is not None else p
         raise RecordingError(p.message, path=path, line=p.line, field=p.field)
-    n_parse_bad = len(data) - len(arr)
+    n_parse_bad = n_data - len(arr)
     arr, lines = arr[keep], lines[keep]
 
     rec = Recording(
