@@ -197,6 +197,7 @@ class TrackerPipeline:
         # (1 / median frame interval), from the first RATE_FRAMES frames (bounded memory)
         self._rate_t = np.empty(RATE_FRAMES + 1)
         self._rate_n = 0
+        self._rate: tuple[int, float | None] = (0, None)  # (frames it is from, the rate)
 
     def push(self, chunk: StationChunk) -> StepOutput:
         """Run ``chunk`` through every stage (see :func:`push_many`, which this is for one)."""
@@ -250,10 +251,15 @@ class TrackerPipeline:
     @property
     def stream_rate(self) -> float | None:
         """1 / median frame interval over the first frames (Hz), None before two."""
-        if self._rate_n < 2:
-            return None
-        dt = float(np.median(np.diff(self._rate_t[: self._rate_n])))
-        return 1.0 / dt if dt > 0 else None
+        n, rate = self._rate
+        if n == self._rate_n:  # fixed once RATE_FRAMES frames are in: computed once
+            return rate
+        rate = None
+        if self._rate_n >= 2:
+            dt = float(np.median(np.diff(self._rate_t[: self._rate_n])))
+            rate = 1.0 / dt if dt > 0 else None
+        self._rate = (self._rate_n, rate)
+        return rate
 
     def _downstream(self, t: FloatArray, raw: FloatArray, arrived: float) -> StepOutput:
         if t.shape[0] == 0:
@@ -300,6 +306,7 @@ def warm_up() -> None:
     frame or segment waits for one (measured: 15-40 ms stalls, once each, otherwise)."""
     import importlib
 
+    from streamprim.csvscan import scan_rows
     from streamprim.primitives.vectors import devectorise, vectorise
     from streamprim.stages.filter import CausalButterworth
     from streamprim.stages.ik import OnlineIK
@@ -314,6 +321,7 @@ def warm_up() -> None:
     ik = OnlineIK()
     st = np.repeat(t[:, None], 4, axis=1)
     ik._align(Frames(t=t, positions=np.zeros((6, 4, 3)), station_t=st))
+    scan_rows(b"0.016666666666666666,1\n", 2)  # the CSV reader, for replays
 
 
 COMPILE_NOTICE_S = 1.0
