@@ -12,6 +12,7 @@ import pytest
 from fastrak.codec import (
     Commands,
     Decoder,
+    RecordTable,
     decode_bytes,
     encode_error_reply,
     encode_output_list_reply,
@@ -473,6 +474,33 @@ def test_feeding_many_chunks_at_once_is_the_same_as_one_by_one() -> None:
     assert one.stats == many.stats
     table = Decoder(byte_time=1e-4).feed_table_many(chunks)
     assert table.t.tolist() == [r.t for r in a if r.offset < table.offset[-1] + 1]
+    # the same reads as columns (how a capture is replayed), timed, or partly untimed
+    data = [p for p, _ in chunks]
+    sizes = np.array([len(p) for p in data], dtype=np.int64)
+    for times in (
+        [t for _, t in chunks],
+        [math.nan if i % 3 else t for i, (_, t) in enumerate(chunks)],
+    ):
+        ref, cols = Decoder(byte_time=1e-4), Decoder(byte_time=1e-4)
+        want = RecordTable.concatenate(
+            [ref.feed_table_many(list(zip(data, times, strict=True))), ref.flush_table()], ref.units
+        )
+        got = RecordTable.concatenate(
+            [
+                cols.feed_table_reads(b"".join(data[:9]), sizes[:9], np.array(times[:9])),
+                cols.feed_table_reads(b"".join(data[9:]), sizes[9:], np.array(times[9:])),
+                cols.flush_table(),
+            ],
+            cols.units,
+        )
+        for f in ("t", "station", "error", "offset"):
+            assert np.array_equal(getattr(got, f), getattr(want, f), equal_nan=True), f
+        assert got.quantities.keys() == want.quantities.keys()
+        for k, v in want.quantities.items():
+            assert np.array_equal(got.quantities[k], v), k
+        assert ref.stats == cols.stats
+    with pytest.raises(ValueError, match="sizes adding up to 3 bytes for 4 bytes"):
+        Decoder().feed_table_reads(b"abcd", np.array([1, 2]))
 
 
 def test_read_times_never_go_backwards() -> None:

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import itertools
 import json
 import math
 import os
@@ -36,7 +37,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,9 +52,12 @@ RX = 0
 TX = 1
 
 
-@dataclass(frozen=True)
-class Chunk:
-    """One read (``direction`` RX) or write (TX): monotonic time ``t`` (s, NaN if unknown)."""
+class Chunk(NamedTuple):
+    """One read (``direction`` RX) or write (TX): monotonic time ``t`` (s, NaN if unknown).
+
+    A named tuple, not a dataclass: a capture holds one per read (an hour at 30 Hz is
+    108,000), and a tuple is made four times faster.
+    """
 
     t: float
     data: bytes
@@ -103,21 +107,20 @@ def parse_capture(raw: bytes, *, path: str | None = None) -> Capture:
         raise CaptureError("header line must be a JSON object", path=path, offset=len(MAGIC))
     pos = end + 1
     chunks: list[Chunk] = []
+    append, unpack, head = chunks.append, CHUNK.unpack_from, CHUNK.size
     n = len(raw)
-    while pos < n:
-        if pos + CHUNK.size > n:
-            break
-        t, size, direction = CHUNK.unpack_from(raw, pos)
-        if direction not in (RX, TX):
+    while pos + head <= n:
+        t, size, direction = unpack(raw, pos)
+        if direction != RX and direction != TX:
             raise CaptureError(
                 f"chunk direction must be 0 (received) or 1 (sent); got {direction}",
                 path=path,
                 offset=pos + 12,
             )
-        if pos + CHUNK.size + size > n:
+        start = pos + head
+        if start + size > n:
             break
-        start = pos + CHUNK.size
-        chunks.append(Chunk(float(t), raw[start : start + size], direction))
+        append(Chunk(t, raw[start : start + size], direction))
         pos = start + size
     return Capture(metadata=meta, chunks=chunks, truncated_bytes=n - pos, path=path)
 
@@ -258,8 +261,15 @@ def decode_capture(
         lists = meta.get("output_lists", OutputList((2, 4, 1)))
     st: tuple[int, ...] | None = stations or meta.get("stations")
     baud = int(meta.get("baud", 115200))
-    chunks = list(cap.received())
-    timed = bool(chunks) and all(math.isfinite(c.t) for c in chunks)
+    rx = [c for c in cap.chunks if c.direction == RX]
+    datas = [c.data for c in rx]
+    times = np.array([c.t for c in rx], dtype=np.float64)
+    sizes = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas))
+    timed = bool(rx) and bool(np.isfinite(times).all())
+    # the reads go to the decoder a few MB at a time: batch j, the reads starting in
+    # [j, j + 1) * _BATCH_BYTES
+    first = (np.cumsum(sizes) - sizes) // _BATCH_BYTES
+    bounds = [0, *(np.flatnonzero(np.diff(first)) + 1).tolist(), len(rx)]
 
     def run(only: tuple[int, ...] | None) -> tuple[RecordTable, DecoderStats, Decoder]:
         if isinstance(lists, dict):
@@ -267,16 +277,12 @@ def decode_capture(
             dec = Decoder(use, format=fmt, units=un, byte_time=10.0 / baud)
         else:
             dec = Decoder(lists, format=fmt, units=un, stations=only, byte_time=10.0 / baud)
-        parts = []
-        batch: list[tuple[bytes, float | None]] = []
-        size = 0
-        for c in chunks:
-            batch.append((c.data, c.t if timed else None))
-            size += len(c.data)
-            if size >= _BATCH_BYTES:
-                parts.append(dec.feed_table_many(batch))
-                batch, size = [], 0
-        parts.append(dec.feed_table_many(batch))
+        parts = [
+            dec.feed_table_reads(
+                b"".join(datas[lo:hi]), sizes[lo:hi], times[lo:hi] if timed else None
+            )
+            for lo, hi in itertools.pairwise(bounds)
+        ]
         parts.append(dec.flush_table())
         return RecordTable.concatenate(parts, dec.units), dec.stats, dec
 

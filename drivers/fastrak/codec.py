@@ -470,6 +470,45 @@ class DecoderStats:
         )
 
 
+class _Reads:
+    """The reads whose bytes are still in the decoder's buffer: (start, end, read time).
+
+    Kept as a ``(c, 3)`` float64 table (stream offsets are exact in float64 up to 2**53)
+    plus the reads added one at a time since it was last needed, so that a capture's
+    thousands of reads never become Python tuples.
+    """
+
+    def __init__(self) -> None:
+        self._table: F64 = np.zeros((0, 3))
+        self._new: list[tuple[int, int, float]] = []
+
+    def __bool__(self) -> bool:
+        return bool(self._new) or len(self._table) > 0
+
+    def add(self, start: int, end: int, t: float) -> None:
+        self._new.append((start, end, t))
+
+    def add_table(self, rows: F64) -> None:
+        self._table = np.concatenate([self.table(), rows])
+
+    def table(self) -> F64:
+        if self._new:
+            new = np.array(self._new, dtype=np.float64).reshape(-1, 3)
+            self._table = np.concatenate([self._table, new]) if len(self._table) else new
+            self._new = []
+        return self._table
+
+    def drop_before(self, offset: int) -> None:
+        """Forget the reads that ended before stream ``offset``."""
+        tab = self.table()
+        if len(tab) and tab[0, 1] <= offset:
+            self._table = tab[tab[:, 1] > offset]
+
+    def clear(self) -> None:
+        self._table = np.zeros((0, 3))
+        self._new = []
+
+
 @dataclass
 class _Run:
     """Consecutive accepted records of one layout found in one scan."""
@@ -615,7 +654,7 @@ class Decoder:
         self.stats = DecoderStats()
         self._buf = bytearray()
         self._base = 0  # stream offset of _buf[0]
-        self._chunks: list[tuple[int, int, float]] = []  # (start, end, t) still in _buf
+        self._chunks = _Reads()  # the reads still in _buf
         self._anchored = True
         self._replies: list[Reply] = []
         self._cur_cycle: list[int] = []
@@ -714,16 +753,30 @@ class Decoder:
     ) -> list[Record]:
         """Feed several ``(data, read time)`` chunks and decode them in one scan (the same
         records as feeding them one by one, fewer passes: for replaying captures)."""
-        for data, t in chunks:
-            self._append(data, t)
+        self._extend(chunks)
         return self._records(self._push(b"", None, final=False))
 
     def feed_table_many(
         self, chunks: Iterable[tuple[bytes | bytearray | memoryview, float | None]]
     ) -> RecordTable:
         """:meth:`feed_many` as columns."""
-        for data, t in chunks:
-            self._append(data, t)
+        self._extend(chunks)
+        return self._table(self._push(b"", None, final=False))
+
+    def feed_table_reads(
+        self, data: bytes | bytearray, sizes: I64, t: F64 | None = None
+    ) -> RecordTable:
+        """:meth:`feed_table_many` for reads given as columns: ``data`` holds the reads one
+        after another, ``sizes`` their lengths and ``t`` their read times (None: untimed).
+        The same records, without a Python step per read (a capture holds thousands)."""
+        sizes = np.asarray(sizes, dtype=np.int64)
+        if int(sizes.sum()) != len(data) or (t is not None and len(t) != len(sizes)):
+            raise ValueError(
+                f"feed_table_reads: {len(sizes)} sizes adding up to {int(sizes.sum())} bytes "
+                f"for {len(data)} bytes of data"
+                + ("" if t is None else f" and {len(t)} read times")
+            )
+        self._add_reads(data, sizes, None if t is None else np.asarray(t, dtype=np.float64))
         return self._table(self._push(b"", None, final=False))
 
     def flush_table(self) -> RecordTable:
@@ -739,7 +792,29 @@ class Decoder:
         self._buf += data
         self.stats.bytes_in += n
         if t is not None and t == t:
-            self._chunks.append((start, start + n, float(t)))
+            self._chunks.add(start, start + n, float(t))
+
+    def _extend(
+        self, chunks: Iterable[tuple[bytes | bytearray | memoryview, float | None]]
+    ) -> None:
+        """:meth:`_append` for each chunk, with one copy into the buffer for all of them."""
+        datas: list[bytes | bytearray | memoryview] = []
+        times: list[float] = []
+        for data, t in chunks:
+            datas.append(data)
+            times.append(math.nan if t is None else t)
+        sizes = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas))
+        self._add_reads(b"".join(datas), sizes, np.array(times, dtype=np.float64))
+
+    def _add_reads(self, data: bytes | bytearray, sizes: I64, t: F64 | None) -> None:
+        if t is not None:
+            ends = self._base + len(self._buf) + np.cumsum(sizes)
+            keep = (sizes > 0) & ~np.isnan(t)
+            if keep.any():
+                rows = np.column_stack([ends - sizes, ends, t]).astype(np.float64)
+                self._chunks.add_table(rows[keep])
+        self._buf += data
+        self.stats.bytes_in += len(data)
 
     def _push(
         self, data: bytes | bytearray | memoryview, t: float | None, final: bool
@@ -843,7 +918,7 @@ class Decoder:
             self._lose()
         stats.bytes_discarded += discarded
         if runs:
-            ch = np.array(self._chunks) if self._chunks else None
+            ch = self._chunks.table() if self._chunks else None
             for run in runs:
                 t = self._times(run.offsets, ch)
                 # back-dating assumes the bytes of a read came at line rate; a burst of
@@ -857,8 +932,7 @@ class Decoder:
         if pos:
             del self._buf[:pos]
             self._base += pos
-            if self._chunks:
-                self._chunks = [c for c in self._chunks if c[1] > self._base]
+            self._chunks.drop_before(self._base)
         if final and self._buf:
             # nothing left can become a record
             self.reset(anchored=True)
@@ -1066,9 +1140,9 @@ class Decoder:
         self._cur_cycle = cur
 
     def _time_of(self, offset: int) -> float | None:
-        for start, end, t in self._chunks:
+        for start, end, t in self._chunks.table().tolist():
             if start <= offset < end:
-                return t - (end - 1 - offset) * self.byte_time
+                return float(t - (end - 1 - offset) * self.byte_time)
         return None
 
     def _times(self, offsets: I64, ch: F64 | None) -> F64:
