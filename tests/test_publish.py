@@ -198,6 +198,41 @@ def test_queue_full_policy_without_and_with_spool(
     assert [m.seq for _, m in Spool(spool_dir, "arm1").read(100)] == list(range(8))
 
 
+def test_messages_received_before_a_disconnect_are_all_handed_out() -> None:
+    import aiomqtt
+
+    from streamprim.publish.subscriber import _Inbox, _incoming
+
+    async def main() -> tuple[list[int], BaseException | None]:
+        client = BrokerSettings.from_url("mqtt://127.0.0.1:1").client(queue_type=_Inbox)
+        got: list[int] = []
+
+        async def consume() -> None:
+            async for m in _incoming(client):
+                got.append(m)
+
+        task = asyncio.create_task(consume())
+        await asyncio.sleep(0)  # the consumer now waits on an empty inbox
+        loop = asyncio.get_running_loop()
+        loop.call_soon(client._queue.put_nowait, 1)  # as paho's read callback does
+        await wait_for(lambda: got == [1], asyncio.Event(), within=2.0)
+        for i in (2, 3):
+            client._queue.put_nowait(i)
+        client._disconnected.set_exception(aiomqtt.MqttError("gone"))
+        err: BaseException | None = None
+        try:
+            await task
+        except aiomqtt.MqttError as exc:
+            err = exc
+        return got, err
+
+    got, err = asyncio.run(main())
+    assert got == [1, 2, 3]
+    assert isinstance(err, Exception)
+    assert "Disconnected" in str(err)
+    assert "gone" in str(err.__cause__)
+
+
 # ---------------------------------------------------------------- real broker
 
 

@@ -7,6 +7,7 @@ show the password, so it can be logged.
 
 from __future__ import annotations
 
+import asyncio
 import socket
 import ssl
 from dataclasses import dataclass, field
@@ -111,12 +112,14 @@ class BrokerSettings:
         clean_start: bool = True,
         session_expiry_s: int | None = None,
         max_inflight: int | None = None,
+        queue_type: type[asyncio.Queue[Any]] | None = None,
     ) -> aiomqtt.Client:
         """A fresh, unconnected aiomqtt client (use it as ``async with``).
 
         TCP_NODELAY is set on its socket. ``clean_start=False`` with
         ``session_expiry_s`` asks the broker to keep the session (subscriptions and
-        queued QoS 1 messages) while the client is away.
+        queued QoS 1 messages) while the client is away. ``queue_type``: the class of
+        its incoming-message queue (aiomqtt's default: ``asyncio.Queue``).
         """
         import aiomqtt
         import paho.mqtt.client as paho
@@ -155,6 +158,7 @@ class BrokerSettings:
             tls_context=tls_context,
             max_inflight_messages=max_inflight,
             socket_options=[NODELAY_OPTION],
+            queue_type=queue_type,
             **kwargs,
         )
         # aiomqtt applies socket_options after connect() returns; set NODELAY as soon as

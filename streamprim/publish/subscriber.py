@@ -180,6 +180,7 @@ class Subscriber:
                 identifier=self.client_id,
                 clean_start=self.client_id is None,
                 session_expiry_s=self.session_expiry_s if self.client_id else None,
+                queue_type=_Inbox,
             )
             try:
                 async with client:
@@ -195,7 +196,7 @@ class Subscriber:
                         )
                     ever, down_logged = True, False
                     yield ConnectionEvent(True, self.broker.url)
-                    async for m in client.messages:
+                    async for m in _incoming(client):
                         self.received += 1
                         payload = (
                             m.payload
@@ -221,6 +222,59 @@ class Subscriber:
                         yield ConnectionEvent(False, self.broker.url, str(exc))
             await asyncio.sleep(backoff)
             backoff = min(backoff * 2, self.backoff_max_s)
+
+
+class _Inbox(asyncio.Queue[Any]):
+    """A subscriber client's incoming queue, which wakes its one consumer itself."""
+
+    waiter: asyncio.Future[None] | None = None
+
+    def put_nowait(self, item: Any) -> None:
+        super().put_nowait(item)
+        w = self.waiter
+        if w is not None and not w.done():
+            w.set_result(None)
+
+
+async def _incoming(client: Any) -> AsyncIterator[Any]:
+    """The client's received messages, like ``client.messages``, a loop turn sooner.
+
+    aiomqtt's iterator starts a task per message to wait on the queue and the disconnect
+    together, and the message reaches the consumer three event-loop turns after paho
+    handed it over (measured: 0.36 ms of the 0.9 ms from socket to subscriber here). The
+    :class:`_Inbox` wakes the consumer directly: one turn. Messages received before a
+    disconnect are all handed out before the :class:`aiomqtt.MqttError`. Uses aiomqtt 2's
+    internals (the queue and the disconnect future); without them, ``client.messages``.
+    """
+    import aiomqtt
+
+    inbox = getattr(client, "_queue", None)
+    disconnected = getattr(client, "_disconnected", None)
+    if not isinstance(inbox, _Inbox) or not isinstance(disconnected, asyncio.Future):
+        async for m in client.messages:
+            yield m
+        return
+    loop = asyncio.get_running_loop()
+    while True:
+        while not inbox.empty():
+            yield inbox.get_nowait()
+        if disconnected.done():
+            raise aiomqtt.MqttError(
+                "Disconnected during message iteration"
+            ) from disconnected.exception()
+        waiter: asyncio.Future[None] = loop.create_future()
+
+        def wake(_: asyncio.Future[None], waiter: asyncio.Future[None] = waiter) -> None:
+            if not waiter.done():
+                waiter.set_result(None)
+
+        inbox.waiter = waiter
+        disconnected.add_done_callback(wake)
+        try:
+            await waiter
+        finally:
+            inbox.waiter = None
+            disconnected.remove_done_callback(wake)
 
 
 async def collect_segments(
