@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import os
 import shutil
 import socket
@@ -217,6 +218,10 @@ def replay_throughput(seconds: float = 600.0, repeat: int = 3) -> dict[str, Any]
     FASTRAK's ASCII records in a capture file, decoded with the fastrak codec, then the
     pipeline (only when the driver's capture writer and decoder are available).
     Also per-stage times for the CSV case, so that the bottleneck is visible.
+
+    The garbage collector is set up as ``streamprim replay`` has it (``serve`` freezes
+    what exists before the trackers start): a full collection would otherwise scan the
+    ~150,000 objects of numpy, numba and the rest (90 ms here) at a random moment.
     """
     from streamprim.recordings import write_recording
     from streamprim.service.clock import Pacer
@@ -252,10 +257,26 @@ def replay_throughput(seconds: float = 600.0, repeat: int = 3) -> dict[str, Any]
         stage["read_csv_s"] = t_read
         return total, len(col.segments), stage
 
-    runs = [csv_once() for _ in range(repeat)]
+    # the four cases take turns, so that a slow spell of the machine (this VM's speed
+    # varies by up to 2x from minute to minute) falls on all of them alike
+    runs: list[tuple[float, int, dict[str, float]]] = []
+    runs_c: list[tuple[float, int, dict[str, float]]] = []
+    cap_runs: list[tuple[float, float]] = []
+    cap_runs_c: list[tuple[float, float]] = []
+    cap_once = _capture_once(rec, model, work)
+    gc.collect()
+    gc.freeze()
+    try:
+        for _ in range(repeat):
+            runs.append(csv_once())
+            runs_c.append(csv_once(calib))
+            if cap_once is not None:
+                cap_runs.append(cap_once(None))
+                cap_runs_c.append(cap_once(calib))
+    finally:
+        gc.unfreeze()
     med = statistics.median(r[0] for r in runs)
     stages = {k: statistics.median(r[2][k] for r in runs) for k in runs[0][2]}
-    runs_c = [csv_once(calib) for _ in range(repeat)]
     med_c = statistics.median(r[0] for r in runs_c)
     out: dict[str, Any] = {
         "stream_s": dur,
@@ -269,13 +290,24 @@ def replay_throughput(seconds: float = 600.0, repeat: int = 3) -> dict[str, Any]
         "csv_calibrated_stage_s": {
             k: statistics.median(r[2][k] for r in runs_c) for k in runs_c[0][2]
         },
+        "repeat": repeat,
+        "csv_runs_s": [r[0] for r in runs],
+        "csv_calibrated_runs_s": [r[0] for r in runs_c],
     }
-    cap = _capture_throughput(rec, model, work, repeat, calib)
-    if cap is not None:
-        out.update(cap)
-        out["capture_x_realtime"] = dur / cap["capture_s"]
-        if "capture_calibrated_s" in cap:
-            out["capture_calibrated_x_realtime"] = dur / cap["capture_calibrated_s"]
+    if cap_runs:
+        path = work / "long.capture"
+        out.update(
+            capture_s=statistics.median(r[0] for r in cap_runs),
+            capture_decode_s=statistics.median(r[1] for r in cap_runs),
+            capture_bytes=path.stat().st_size,
+            capture_reads=len(rec) // 4,
+            capture_calibrated_s=statistics.median(r[0] for r in cap_runs_c),
+            capture_calibrated_decode_s=statistics.median(r[1] for r in cap_runs_c),
+            capture_runs_s=[r[0] for r in cap_runs],
+            capture_calibrated_runs_s=[r[0] for r in cap_runs_c],
+        )
+        out["capture_x_realtime"] = dur / out["capture_s"]
+        out["capture_calibrated_x_realtime"] = dur / out["capture_calibrated_s"]
     shutil.rmtree(work, ignore_errors=True)
     return out
 
@@ -325,9 +357,9 @@ def _uninstrument() -> None:
         ik_module.process_many = _ORIGINAL.pop("process_many")
 
 
-def _capture_throughput(
-    rec: Any, model: Any, work: Path, repeat: int, calib: Any = None
-) -> dict[str, Any] | None:
+def _capture_once(rec: Any, model: Any, work: Path) -> Any:
+    """A function that replays ``rec`` written as a raw capture, timed: ``once(calibration)``
+    -> (total s, read + decode s); None without the driver's capture writer."""
     try:
         from streamprim.service.sources import CaptureSource, write_capture_of
     except ImportError:
@@ -347,17 +379,7 @@ def _capture_throughput(
         asyncio.run(run_tracker(src, pipe, [CollectListener()]))
         return time.perf_counter() - t0, t_dec
 
-    runs = [once() for _ in range(repeat)]
-    out = {
-        "capture_s": statistics.median(r[0] for r in runs),
-        "capture_decode_s": statistics.median(r[1] for r in runs),
-        "capture_bytes": path.stat().st_size,
-        "capture_reads": len(rec) // 4,
-    }
-    if calib is not None:
-        runs_c = [once(calib) for _ in range(repeat)]
-        out["capture_calibrated_s"] = statistics.median(r[0] for r in runs_c)
-    return out
+    return once
 
 
 # ------------------------------------------------------------- 2. end-to-end latency
@@ -444,10 +466,15 @@ def _latency_run(
         broker, PublisherSettings(), pipe.counters, require_connection=True
     )
     load0 = os.getloadavg()[0]
+    # as `streamprim run` has it: serve() freezes what exists before the trackers start,
+    # or a full collection scans numpy's, numba's and the model's objects (~90 ms here)
+    gc.collect()
+    gc.freeze()
     try:
         asyncio.run(run_tracker(PerFrame(rec, Pacer(speed)), pipe, [listener]))
         sub.wait_for(len(arrived))
     finally:
+        gc.unfreeze()
         sub.close()
     # segments closed by the chunk that completed the IK calibration carry the one-time
     # calibration (hundreds of ms): reported apart, as start-up
@@ -813,7 +840,7 @@ def bench_service_replay(quick: bool, out: Path) -> dict[str, Any]:
     from benchmarks._data import begin, pick
 
     begin(quick)
-    r = replay_throughput(seconds=pick(30.0, 120.0, 600.0), repeat=pick(1, 1, 3))
+    r = replay_throughput(seconds=pick(30.0, 120.0, 600.0), repeat=pick(1, 1, 9))
     r["summary"] = (
         f"replay of a {r['stream_s']:.0f} s 30 Hz 4-station stream: "
         f"{r['csv_x_realtime']:.0f}x real time from CSV"
@@ -823,6 +850,13 @@ def bench_service_replay(quick: bool, out: Path) -> dict[str, Any]:
         + (
             f", {r['capture_calibrated_x_realtime']:.0f}x from a raw capture"
             if "capture_calibrated_s" in r
+            else ""
+        )
+        + (
+            f" (medians of {r['repeat']} interleaved runs; with a saved calibration the CSV "
+            f"runs ranged {r['stream_s'] / max(r['csv_calibrated_runs_s']):.0f}-"
+            f"{r['stream_s'] / min(r['csv_calibrated_runs_s']):.0f}x)"
+            if "csv_calibrated_runs_s" in r
             else ""
         )
         + "; per stage, saved calibration (s): "
