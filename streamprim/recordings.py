@@ -503,11 +503,9 @@ def parse_recording(text: str, *, source: str = "<string>", skip_bad: bool = Fal
 
     problems: list[_Problem] = []
     parse_problem: _Problem | None = None
-    if arr is not None:
-        pass
-    elif not data:
+    if arr is None and not data:
         arr = np.zeros((0, len(columns)))
-    else:
+    elif arr is None:
         try:
             arr = np.loadtxt(data, delimiter=",", dtype=np.float64, ndmin=2, comments=None)
             if arr.shape != (len(data), len(columns)):

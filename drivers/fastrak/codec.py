@@ -501,8 +501,10 @@ class _Reads:
     def drop_before(self, offset: int) -> None:
         """Forget the reads that ended before stream ``offset``."""
         tab = self.table()
-        if len(tab) and tab[0, 1] <= offset:
-            self._table = tab[tab[:, 1] > offset]
+        if not len(tab) or tab[0, 1] > offset:
+            return
+        # live, each scan usually consumes every read it was given
+        self._table = tab[:0] if tab[-1, 1] <= offset else tab[tab[:, 1] > offset]
 
     def clear(self) -> None:
         self._table = np.zeros((0, 3))
