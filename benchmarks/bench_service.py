@@ -215,8 +215,9 @@ def replay_throughput(seconds: float = 600.0, repeat: int = 3) -> dict[str, Any]
 
     From CSV: read + parse the file, then the whole pipeline at ``--speed max`` (no
     sleeps, 8192-sample chunks). From a raw capture: the same stream encoded as the
-    FASTRAK's ASCII records in a capture file, decoded with the fastrak codec, then the
-    pipeline (only when the driver's capture writer and decoder are available).
+    FASTRAK's ASCII records in a capture file, one record a read, decoded with the fastrak
+    codec, then the pipeline (only when the driver's capture writer and decoder are
+    available).
     Also per-stage times for the CSV case, so that the bottleneck is visible.
 
     The garbage collector is set up as ``streamprim replay`` has it (``serve`` freezes
@@ -300,7 +301,7 @@ def replay_throughput(seconds: float = 600.0, repeat: int = 3) -> dict[str, Any]
             capture_s=statistics.median(r[0] for r in cap_runs),
             capture_decode_s=statistics.median(r[1] for r in cap_runs),
             capture_bytes=path.stat().st_size,
-            capture_reads=len(rec) // 4,
+            capture_reads=len(rec),  # one record a read (see _capture_once)
             capture_calibrated_s=statistics.median(r[0] for r in cap_runs_c),
             capture_calibrated_decode_s=statistics.median(r[1] for r in cap_runs_c),
             capture_runs_s=[r[0] for r in cap_runs],
@@ -369,7 +370,12 @@ def _capture_once(rec: Any, model: Any, work: Path) -> Any:
     from streamprim.service.pipeline import TrackerPipeline, run_tracker
 
     path = work / "long.capture"
-    write_capture_of(rec, path)
+    # one record a read, as the live transport reads a device that sends 120 records a
+    # second (4 ms of line time each at 115,200 baud, 8.3 ms apart). Several records in
+    # one read are back-dated at line rate, 4 ms apart: the stations of a frame then span
+    # 7 ms instead of their 25 ms, the station alignment misplaces the arm (median fit
+    # residual 0.21 instead of 0.14 cm) and the IK costs 45 % more than on the CSV.
+    write_capture_of(rec, path, chunk_records=1)
 
     def once(calibration: Any = None) -> tuple[float, float]:
         t0 = time.perf_counter()
