@@ -1,8 +1,9 @@
 """A recording CSV's data lines, parsed in one compiled pass (the fast path of the reader).
 
 :func:`scan_rows` reads the bytes after the header line: ``ncols`` decimal numbers a line,
-separated by ``,``, lines ending in ``\\n`` or ``\\r\\n``. A number is ``-?digits[.digits]``
-with an optional ``e[+-]digits`` exponent, as :func:`repr` and ``%f`` write them. Anything
+separated by ``,``, lines ending in ``\\n`` or ``\\r\\n``. A number is an optional ``-``,
+digits with an optional ``.`` among or after them (``1``, ``1.5``, ``.5``, ``1.``) and an
+optional ``e[+-]digits`` exponent, as :func:`repr` and ``%f`` write them. Anything
 else (a blank line, a comment, spaces, ``+``, ``nan``, a wrong field count) makes it give
 up and return None: :mod:`streamprim.recordings` then takes its general path, which finds
 and names the bad line.
@@ -85,7 +86,8 @@ def _scan(
 
     ``stop`` is -1 when the whole buffer parsed, else the offset where it gave up. Tokens
     that need a correctly rounded conversion of more digits go to ``slow`` as (flat index,
-    start, end) and are left as 0 in ``out``.
+    start, end) and are left as 0 in ``out``; ``stop`` is -2 when there are more of them
+    than ``slow`` has rows.
     """
     n = buf.shape[0]
     i = 0
@@ -145,6 +147,8 @@ def _scan(
             if m > _EXACT and not big and -22 <= e10 <= 0:
                 v = _exact_quotient(m, -e10, pow5)
             elif big or m > _EXACT or e10 < -22 or e10 > 22:
+                if ns == slow.shape[0]:
+                    return row, ns, -2  # no room left: the caller gives more
                 slow[ns, 0] = row * ncols + c
                 slow[ns, 1] = start
                 slow[ns, 2] = i
@@ -179,8 +183,12 @@ def scan_rows(data: bytes, ncols: int) -> NDArray[np.float64] | None:
     buf = np.frombuffer(data, dtype=np.uint8)
     cap = data.count(b"\n") + 1
     out = np.empty((cap, ncols), dtype=np.float64)
-    slow = np.empty((cap * ncols, 3), dtype=np.int64)
+    # room for one such token a line, else (rare: a file of tiny or huge exponents) for all
+    slow = np.empty((cap, 3), dtype=np.int64)
     rows, ns, stop = _scan(buf, ncols, out, slow, _POW10, _POW5)
+    if stop == -2:
+        slow = np.empty((cap * ncols, 3), dtype=np.int64)
+        rows, ns, stop = _scan(buf, ncols, out, slow, _POW10, _POW5)
     if stop != -1:
         return None
     flat = out.reshape(-1)

@@ -155,3 +155,11 @@ def test_line_numbers_on_the_fast_path() -> None:
         parse_recording(bad, source="s07.csv")
     assert "s07.csv" in str(ei.value)
     assert "backwards" in str(ei.value)
+
+
+def test_more_long_numbers_than_lines_read_the_same() -> None:
+    # more tokens that need float() than there are lines: the scan makes room for them
+    lines = [f"{i / 30!r},1,1e-30,2.5e-31,-7e+40" for i in range(40)]
+    expect_same(lines, 5)
+    rec = parse_recording("t,station,x,y,z\n" + "\n".join(lines) + "\n")
+    assert rec.xyz[0].tolist() == [1e-30, 2.5e-31, -7e40]
