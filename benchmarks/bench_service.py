@@ -371,10 +371,11 @@ def _capture_once(rec: Any, model: Any, work: Path) -> Any:
 
     path = work / "long.capture"
     # one record a read, as the live transport reads a device that sends 120 records a
-    # second (4 ms of line time each at 115,200 baud, 8.3 ms apart). Several records in
-    # one read are back-dated at line rate, 4 ms apart: the stations of a frame then span
-    # 7 ms instead of their 25 ms, the station alignment misplaces the arm (median fit
-    # residual 0.21 instead of 0.14 cm) and the IK costs 45 % more than on the CSV.
+    # second (these ASCII 2,1 records take 2.3 ms of line time at 115,200 baud, and come
+    # 8.3 ms apart). Several records in one read are back-dated at line rate, 2.3 ms
+    # apart: the stations of a frame then span 7 ms instead of their 25 ms, the station
+    # alignment misplaces the arm (median fit residual 0.21 instead of 0.14 cm) and the IK
+    # costs 45 % more than on the CSV.
     write_capture_of(rec, path, chunk_records=1)
 
     def once(calibration: Any = None) -> tuple[float, float]:
