@@ -261,7 +261,7 @@ def decode_capture(
         lists = meta.get("output_lists", OutputList((2, 4, 1)))
     st: tuple[int, ...] | None = stations or meta.get("stations")
     baud = int(meta.get("baud", 115200))
-    rx = [c for c in cap.chunks if c.direction == RX]
+    rx = list(cap.received())
     datas = [c.data for c in rx]
     times = np.array([c.t for c in rx], dtype=np.float64)
     sizes = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas))

@@ -813,7 +813,7 @@ class Decoder:
             ends = self._base + len(self._buf) + np.cumsum(sizes)
             keep = (sizes > 0) & ~np.isnan(t)
             if keep.any():
-                rows = np.column_stack([ends - sizes, ends, t]).astype(np.float64)
+                rows = np.column_stack([ends - sizes, ends, t])  # float64, as t
                 self._chunks.add_table(rows[keep])
         self._buf += data
         self.stats.bytes_in += len(data)
