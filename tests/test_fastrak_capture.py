@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 from fastrak.capture import (
     CHUNK,
@@ -18,6 +19,8 @@ from fastrak.capture import (
     read_capture,
 )
 from fastrak.errors import CaptureError
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 REC = b"01   10.00   0.00  -5.00  90.00   0.00 -45.00\r\n"
 
@@ -109,3 +112,66 @@ def test_decoding_uses_the_header_and_the_overrides(tmp_path: Path) -> None:
     d2 = decode_capture(plain, output_list="2,4,1")
     assert not d2.timed
     assert d2.table.t.tolist() == [0.0, 1 / 120]
+
+
+def _walk(raw: bytes) -> tuple[list[tuple[float, bytes, int]], int]:
+    """The format read the plain way, one header at a time (what parse_capture must agree
+    with): the chunks and the truncated tail; ValueError at a bad direction byte."""
+    pos = raw.index(b"\n", len(MAGIC)) + 1
+    out = []
+    while pos + CHUNK.size <= len(raw):
+        t, n, d = CHUNK.unpack_from(raw, pos)
+        if d not in (RX, TX):
+            raise ValueError(pos + 12)
+        if pos + CHUNK.size + n > len(raw):
+            break
+        out.append((t, raw[pos + CHUNK.size : pos + CHUNK.size + n], d))
+        pos += CHUNK.size + n
+    return out, len(raw) - pos
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    chunks=st.lists(
+        st.tuples(
+            st.floats(allow_nan=True, allow_infinity=True),
+            st.binary(max_size=40),
+            st.sampled_from([RX, RX, RX, TX]),
+        ),
+        max_size=30,
+    ),
+    cut=st.integers(min_value=0, max_value=60),
+    bad=st.none() | st.integers(min_value=0, max_value=29),
+)
+def test_the_chunks_are_found_as_a_plain_walk_finds_them(
+    chunks: list[tuple[float, bytes, int]], cut: int, bad: int | None
+) -> None:
+    head = MAGIC + b'{"clock": "monotonic"}\n'
+    raw = bytearray(head)
+    for i, (t, data, d) in enumerate(chunks):
+        raw += CHUNK.pack(t, len(data), 2 + i % 5 if i == bad else d) + data
+    raw = bytes(raw[: max(len(raw) - cut, len(head))])  # cut short among the chunks
+    try:
+        want, tail = _walk(raw)
+    except ValueError as exc:
+        at = exc.args[0]
+    else:
+        at = None
+    if at is not None:
+        with pytest.raises(CaptureError, match="direction") as err:
+            parse_capture(raw)
+        assert err.value.offset == at
+        return
+    c = parse_capture(raw)
+    got = [(ch.t, ch.data, ch.direction) for ch in c.chunks]
+    assert len(got) == len(want)
+    for (t1, d1, r1), (t2, d2, r2) in zip(got, want, strict=True):
+        assert t1 == t2 or (math.isnan(t1) and math.isnan(t2))
+        assert (d1, r1) == (d2, r2)
+    assert c.truncated_bytes == tail
+    data, sizes, times = c.received_columns()
+    rx = [w for w in want if w[2] == RX]
+    assert data == b"".join(w[1] for w in rx)
+    assert sizes.tolist() == [len(w[1]) for w in rx]
+    assert np.array_equal(times, np.array([w[0] for w in rx], np.float64), equal_nan=True)
+    assert c.rx_bytes == len(data)

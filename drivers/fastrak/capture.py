@@ -28,13 +28,14 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import functools
 import itertools
 import json
 import math
 import os
 import struct
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any, BinaryIO, NamedTuple
@@ -64,23 +65,80 @@ class Chunk(NamedTuple):
     direction: int = RX
 
 
-@dataclass
+@dataclass(eq=False)
 class Capture:
-    """A capture read back: its settings and chunks."""
+    """A capture read back: its settings, and its chunks as columns over the file's bytes.
+
+    Chunk ``i`` is ``raw[starts[i] : starts[i] + sizes[i]]``, read (or written) at
+    ``times[i]`` in ``directions[i]``. :attr:`chunks` makes them :class:`Chunk` objects on
+    first use; :meth:`received_columns` hands the received ones to a decoder without that.
+    """
 
     metadata: dict[str, Any]
-    chunks: list[Chunk] = field(default_factory=list)
+    raw: bytes
+    starts: NDArray[np.int64]
+    sizes: NDArray[np.int64]
+    times: NDArray[np.float64]
+    directions: NDArray[np.uint8]
     plain: bool = False
     truncated_bytes: int = 0
     path: str | None = None
+
+    @classmethod
+    def of_chunks(
+        cls, metadata: dict[str, Any], chunks: list[Chunk], *, path: str | None = None
+    ) -> Capture:
+        """A capture holding ``chunks`` (as written, before a file exists)."""
+        sizes = np.array([len(c.data) for c in chunks], np.int64)
+        return cls(
+            metadata,
+            b"".join(c.data for c in chunks),
+            np.cumsum(sizes) - sizes,
+            sizes,
+            np.array([c.t for c in chunks], np.float64),
+            np.array([c.direction for c in chunks], np.uint8),
+            path=path,
+        )
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    @functools.cached_property
+    def chunks(self) -> list[Chunk]:
+        """Every chunk, in order."""
+        raw = self.raw
+        return [
+            Chunk(t, raw[s : s + n], d)
+            for s, n, t, d in zip(
+                self.starts.tolist(),
+                self.sizes.tolist(),
+                self.times.tolist(),
+                self.directions.tolist(),
+                strict=True,
+            )
+        ]
 
     def received(self) -> Iterator[Chunk]:
         """The chunks received from the device, in order."""
         return (c for c in self.chunks if c.direction == RX)
 
+    def received_columns(self) -> tuple[bytes, NDArray[np.int64], NDArray[np.float64]]:
+        """The received chunks as a decoder takes them (:meth:`Decoder.feed_table_reads`):
+        their bytes one after another, their sizes, their read times."""
+        rx = self.directions == RX
+        starts, sizes = self.starts[rx], self.sizes[rx]
+        if len(starts) == 1:
+            s, n = int(starts[0]), int(sizes[0])
+            data = self.raw if (s, n) == (0, len(self.raw)) else self.raw[s : s + n]
+        else:
+            from fastrak.capturescan import gather
+
+            data = gather(self.raw, starts, sizes)
+        return data, sizes, self.times[rx]
+
     @property
     def rx_bytes(self) -> int:
-        return sum(len(c.data) for c in self.received())
+        return int(self.sizes[self.directions == RX].sum())
 
 
 def read_capture(path: str | os.PathLike[str]) -> Capture:
@@ -95,7 +153,11 @@ def read_capture(path: str | os.PathLike[str]) -> Capture:
 
 def parse_capture(raw: bytes, *, path: str | None = None) -> Capture:
     if not raw.startswith(MAGIC):
-        return Capture(metadata={}, chunks=[Chunk(math.nan, raw, RX)], plain=True, path=path)
+        one = np.array([0], np.int64)
+        return Capture(
+            {}, raw, one, np.array([len(raw)], np.int64), np.array([math.nan]),
+            np.array([RX], np.uint8), plain=True, path=path,
+        )  # fmt: skip
     end = raw.find(b"\n", len(MAGIC))
     if end < 0:
         raise CaptureError("header line (JSON) is not terminated", path=path, offset=len(MAGIC))
@@ -105,24 +167,29 @@ def parse_capture(raw: bytes, *, path: str | None = None) -> Capture:
         raise CaptureError(f"header line is not JSON: {exc}", path=path, offset=len(MAGIC)) from exc
     if not isinstance(meta, dict):
         raise CaptureError("header line must be a JSON object", path=path, offset=len(MAGIC))
-    pos = end + 1
-    chunks: list[Chunk] = []
-    append, unpack, head = chunks.append, CHUNK.unpack_from, CHUNK.size
-    n = len(raw)
-    while pos + head <= n:
-        t, size, direction = unpack(raw, pos)
-        if direction != RX and direction != TX:
-            raise CaptureError(
-                f"chunk direction must be 0 (received) or 1 (sent); got {direction}",
-                path=path,
-                offset=pos + 12,
-            )
-        start = pos + head
-        if start + size > n:
-            break
-        append(Chunk(t, raw[start : start + size], direction))
-        pos = start + size
-    return Capture(metadata=meta, chunks=chunks, truncated_bytes=n - pos, path=path)
+    from fastrak.capturescan import HEAD, chunk_heads
+
+    heads, pos, bad = chunk_heads(raw, end + 1)
+    if bad >= 0:
+        raise CaptureError(
+            f"chunk direction must be 0 (received) or 1 (sent); got {raw[bad + 12]}",
+            path=path,
+            offset=bad + 12,
+        )
+    # the headers' fields as columns: (chunks, 13) bytes, viewed as <d, <I and B
+    head = np.frombuffer(raw, np.uint8)[heads[:, None] + np.arange(HEAD)]
+    times = head[:, :8].copy().view("<f8").reshape(-1).astype(np.float64)
+    sizes = head[:, 8:12].copy().view("<u4").reshape(-1).astype(np.int64)
+    return Capture(
+        meta,
+        raw,
+        heads + HEAD,
+        sizes,
+        times,
+        head[:, 12].copy(),
+        truncated_bytes=len(raw) - pos,
+        path=path,
+    )
 
 
 class CaptureWriter:
@@ -261,15 +328,15 @@ def decode_capture(
         lists = meta.get("output_lists", OutputList((2, 4, 1)))
     st: tuple[int, ...] | None = stations or meta.get("stations")
     baud = int(meta.get("baud", 115200))
-    rx = list(cap.received())
-    datas = [c.data for c in rx]
-    times = np.array([c.t for c in rx], dtype=np.float64)
-    sizes = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas))
-    timed = bool(rx) and bool(np.isfinite(times).all())
+    data, sizes, times = cap.received_columns()
+    timed = bool(len(sizes)) and bool(np.isfinite(times).all())
     # the reads go to the decoder a few MB at a time: batch j, the reads starting in
     # [j, j + 1) * _BATCH_BYTES
-    first = (np.cumsum(sizes) - sizes) // _BATCH_BYTES
-    bounds = [0, *(np.flatnonzero(np.diff(first)) + 1).tolist(), len(rx)]
+    at = np.cumsum(sizes) - sizes
+    first = at // _BATCH_BYTES
+    bounds = [0, *(np.flatnonzero(np.diff(first)) + 1).tolist(), len(sizes)]
+    ends = [*at[bounds[1:-1]].tolist(), len(data)]
+    begins = [0, *ends[:-1]]
 
     def run(only: tuple[int, ...] | None) -> tuple[RecordTable, DecoderStats, Decoder]:
         if isinstance(lists, dict):
@@ -278,10 +345,8 @@ def decode_capture(
         else:
             dec = Decoder(lists, format=fmt, units=un, stations=only, byte_time=10.0 / baud)
         parts = [
-            dec.feed_table_reads(
-                b"".join(datas[lo:hi]), sizes[lo:hi], times[lo:hi] if timed else None
-            )
-            for lo, hi in itertools.pairwise(bounds)
+            dec.feed_table_reads(data[b:e], sizes[lo:hi], times[lo:hi] if timed else None)
+            for (lo, hi), b, e in zip(itertools.pairwise(bounds), begins, ends, strict=True)
         ]
         parts.append(dec.flush_table())
         return RecordTable.concatenate(parts, dec.units), dec.stats, dec
