@@ -634,6 +634,11 @@ class _Ticker:
                 await asyncio.wait_for(self._wake.wait(), delay)
 
 
+SHUTDOWN_MARGIN_S = 1.0
+"""The capacity figures leave out the frames due in the last second before the first
+tracker's stream ends (see :func:`capacity`)."""
+
+
 def capacity(
     trackers: int,
     url: str | None = None,
@@ -648,7 +653,8 @@ def capacity(
     due time to receipt, the fraction of frames late by more than one frame period, and
     memory per tracker (max RSS growth / trackers, MiB). Every tracker starts from a saved
     calibration (see below); the first ``warmup_s`` of the streams (connecting, the first
-    segments) are left out of the figures. The trackers' chunks run through one
+    segments) and their last :data:`SHUTDOWN_MARGIN_S` (every tracker ending at once) are
+    left out of the figures. The trackers' chunks run through one
     :class:`~streamprim.service.batching.StepBatcher`, as ``streamprim run`` runs them."""
     # the broker and the subscriber run on the other cores: on a 2-core machine the
     # scheduler otherwise puts them on the pipeline's core now and then, and the pipeline
@@ -689,6 +695,7 @@ def capacity(
         closed_at: dict[tuple[str, int], float] = {}
         lateness: list[tuple[float, float]] = []
         starts: list[float] = []
+        ends: list[float] = []  # when each tracker's last frame is due
         peak_rss = [0]
         calibrated: dict[str, float] = {}
         steady: list[float] = []  # [wall time the steady state starts, CPU time then]
@@ -703,6 +710,7 @@ def capacity(
                 await asyncio.sleep(self.phase)  # spread the trackers over a frame period
                 t0, w0 = float(r.t[0]), time.perf_counter()
                 starts.append(w0)
+                ends.append(w0 + float(r.t[-1]) - t0)
                 for a in range(0, len(r), 4):
                     due = w0 + float(r.t[a + 3]) - t0
                     now = time.perf_counter()
@@ -791,14 +799,32 @@ def capacity(
     # the steady state: every tracker calibrated (the IK's one-time calibration stalls the
     # core for ~1 s a tracker), plus 2 s to catch up; never earlier than warmup_s
     cut = max(min(starts, default=t_start) + warmup_s, steady[0] if steady else t_end)
+    # ... until SHUTDOWN_MARGIN_S before the first stream ends: then every tracker ends
+    # within one frame period, and each one's flush, last segment, `offline` status and
+    # disconnect stall the others' last frames (measured at 200 trackers: 80-180 ms for
+    # the segments closed in that last half second; p99 over the rest 9.9 ms). A daemon
+    # stops all its trackers only on SIGTERM; the figures are the steady state's, and the
+    # shutdown's worst latency is reported beside them
+    until = min(ends, default=t_end) - SHUTDOWN_MARGIN_S
+
+    def steady_due(t: float) -> bool:
+        return cut < t <= until
+
     # CPU per tracker in the steady state (measured from 2 s before `steady[0]`)
     steady_frac = (
         (cpu_end - steady[1]) / trackers / max(1e-9, t_end - steady[0] + 2.0)
         if steady
         else float("nan")
     )
-    lat = [(sub.received[k] - t) * 1e3 for k, t in arrived.items() if k in sub.received and t > cut]
-    warm = [x for due, x in lateness if due > cut]
+    lat = [
+        (sub.received[k] - t) * 1e3
+        for k, t in arrived.items()
+        if k in sub.received and steady_due(t)
+    ]
+    shutdown = [
+        (sub.received[k] - t) * 1e3 for k, t in arrived.items() if k in sub.received and t > until
+    ]
+    warm = [x for due, x in lateness if steady_due(due)]
     late = sum(1 for x in warm if x > 1 / 30) / max(1, len(warm))
     startup = [
         (sub.received[k] - t) * 1e3 for k, t in arrived.items() if k in sub.received and t <= cut
@@ -812,13 +838,13 @@ def capacity(
         "latency_ms": percentiles(lat, (50, 99)),
         # the closing frame's due time -> its segment classified, and -> received
         "pipeline_ms": percentiles(
-            [(closed_at[k] - t) * 1e3 for k, t in arrived.items() if t > cut], (50, 99)
+            [(closed_at[k] - t) * 1e3 for k, t in arrived.items() if steady_due(t)], (50, 99)
         ),
         "delivery_ms": percentiles(
             [
                 (sub.received[k] - closed_at[k]) * 1e3
                 for k, t in arrived.items()
-                if t > cut and k in sub.received
+                if steady_due(t) and k in sub.received
             ],
             (50, 99),
         ),
@@ -830,7 +856,9 @@ def capacity(
         "core_fraction_per_tracker_total": cpu / trackers / float(rec.t[-1] - rec.t[0]),
         "core_fraction_per_tracker": steady_frac,
         "trackers_per_core_from_cpu": 1.0 / steady_frac if steady_frac > 0 else float("nan"),
-        "steady_s": max(0.0, t_end - cut),
+        "steady_s": max(0.0, until - cut),
+        "shutdown_latency_ms_max": max(shutdown, default=float("nan")),
+        "shutdown_segments": len(shutdown),
         "mem_per_tracker_mib": max(0, rss1 - rss0) / 1024 / trackers,
         # the trackers' chunks run together (one IK call per batch): how many per batch
         "chunks_per_batch": batcher.chunks / max(1, batcher.batches),
