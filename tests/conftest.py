@@ -3,18 +3,35 @@
 from __future__ import annotations
 
 import os
-import pwd
-import shutil
-import signal
-import socket
-import subprocess
-import threading
-import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
-from pathlib import Path
+import sys
 
-import pytest
+# numpy's AVX-512 versions of exp, log, arccos, arctan2, power and the like differ from the C
+# library's by a few units in the last place (its AVX2 and baseline versions are the C
+# library's). The suite holds the compiled kernels to their numpy twins bit for bit, and a
+# rebuilt default model to the shipped one byte for byte: both hold where numpy computes
+# what libm computes, so numpy here (and in the commands the tests start) leaves its
+# AVX-512 paths out. Unsupported features in the list are ignored on other CPUs.
+NUMPY_WITHOUT_AVX512 = "X86_V4 AVX512_ICL AVX512_SPR"
+os.environ.setdefault("NPY_DISABLE_CPU_FEATURES", NUMPY_WITHOUT_AVX512)
+if "numpy" in sys.modules:  # pragma: no cover - a plugin imported it before this file
+    print(
+        "conftest: numpy was imported before NPY_DISABLE_CPU_FEATURES was set; on an "
+        "AVX-512 CPU the bit-for-bit tests may fail",
+        file=sys.stderr,
+    )
+
+import pwd  # noqa: E402
+import shutil  # noqa: E402
+import signal  # noqa: E402
+import socket  # noqa: E402
+import subprocess  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable, Iterator  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
 
 # MuJoCo picks its OpenGL back end when first imported (by whichever test comes first):
 # without a display, render headless with EGL, as CI does.

@@ -21,10 +21,13 @@ Options: ``--out DIR`` (default: the ``models/`` directory of the source tree),
 
 To the byte on any x86-64 machine: OpenBLAS picks its kernels by CPU (AVX2, AVX-512, ...)
 and splits work by thread count, and either changes the last bits of the PCA and k-means,
-hence the model file. So the build runs with OpenBLAS's Haswell (AVX2) kernels and one BLAS
-and OpenMP thread (:data:`PINNED_ENV`; ``main`` re-executes itself with it): the same model,
-bit for bit, for any ``--jobs`` and on any x86-64 CPU with AVX2. Elsewhere (ARM) the model is
-equivalent, not byte-identical.
+hence the model file; numpy's own AVX-512 versions of exp, log, arccos, arctan2, power and
+the like differ from the C library's (which its AVX2 and baseline versions are) by a few
+units in the last place, which the simulated corpus carries into every number after it.
+So the build runs with OpenBLAS's Haswell (AVX2) kernels, one BLAS and OpenMP thread, and
+numpy's AVX-512 paths left out (:data:`PINNED_ENV`; ``main`` re-executes itself with it):
+the same model, bit for bit, for any ``--jobs`` and on any x86-64 CPU with AVX2. Elsewhere
+(ARM) the model is equivalent, not byte-identical.
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ PINNED_ENV = {
     "OPENBLAS_NUM_THREADS": "1",
     "OMP_NUM_THREADS": "1",
     "MKL_NUM_THREADS": "1",
+    "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",
 }
 """The numeric environment the default model is built in (see above): set before numpy
 loads, so a running process cannot switch to it; ``main`` re-executes itself."""
