@@ -362,60 +362,6 @@ def test_trackers_of_one_process_run_together_and_each_gets_its_own_segments() -
         ]
 
 
-def test_what_the_trackers_built_to_start_is_kept_out_of_full_collections() -> None:
-    """Once every tracker of a process streams, the objects they made while starting (their
-    connections, tasks, buffers) are frozen with the rest of the service, so that the
-    collector's full passes, which stall every tracker while they scan, do not scan them."""
-    import gc
-
-    from streamprim.service.daemon import TrackerJob, serve
-    from streamprim.service.pipeline import Listener, TrackerInfo
-    from streamprim.stages.ik import recording_ik
-
-    model = PrimitiveModel.load(model_path())
-    rec = read_recording(corpus_paths()[0])
-    calibration = recording_ik(rec)[1]
-
-    def collected(obj: object) -> bool:
-        return any(any(o is obj for o in gc.get_objects(g)) for g in range(3))
-
-    class Starting(Listener):
-        def __init__(self, takes_s: float) -> None:
-            self.takes_s = takes_s
-            self.made: list[object] = []
-            self.seen: list[bool] = []
-
-        async def start(self, info: TrackerInfo) -> None:
-            self.made = [[info.tracker]]  # what a publisher builds to connect
-            await asyncio.sleep(self.takes_s)
-
-        def on_samples(self, chunk: StationChunk) -> None:
-            if len(self.seen) < 40:
-                self.seen.append(collected(self.made[0]))
-
-    class Slow:
-        description = "frames"
-        orientation_kind = None
-        stations = 4
-
-        async def chunks(self):  # type: ignore[no-untyped-def]
-            for a in range(0, 4 * 40, 4):
-                yield StationChunk(rec.t[a : a + 4], rec.station[a : a + 4], rec.xyz[a : a + 4])
-                await asyncio.sleep(0.001)
-
-    listeners = [Starting(0.0), Starting(0.05)]
-    jobs = [
-        TrackerJob(Slow(), TrackerPipeline(f"t{i}", model, calibration=calibration), [lst])
-        for i, lst in enumerate(listeners)
-    ]
-    asyncio.run(serve(jobs, asyncio.Event()))
-    for lst in listeners:
-        assert lst.seen[-1] is False  # frozen: no full pass scans it
-    # the first tracker streamed before the second had started: until then its objects
-    # were the collector's
-    assert listeners[0].seen[0] is True
-
-
 def test_kernel_warm_up_says_when_it_is_compiling(monkeypatch: pytest.MonkeyPatch) -> None:
     # a warm-up that outlasts COMPILE_NOTICE_S (a first run, compiling) is announced once,
     # while the event loop goes on; a quick one (the kernels already loaded) is not

@@ -84,30 +84,11 @@ async def serve(
     if batcher is None and len(jobs) > 1:
         batcher = StepBatcher()
 
-    unsettled = len(jobs)
-
-    def settled() -> None:
-        # every tracker is streaming (or has ended): what they built to get there (their
-        # connections, tasks, buffers) lives as long as they do, so it leaves the collector's
-        # full passes too: at 200 trackers those scanned ~40,000 such objects and stalled
-        # every tracker 10-18 ms each time (the p99 latency)
-        nonlocal unsettled
-        unsettled -= 1
-        if unsettled == 0:
-            gc.collect()
-            gc.freeze()
-
     async def one(job: TrackerJob) -> None:
         tid = job.pipeline.tracker
-        once = [settled]
-
-        def started() -> None:
-            if once:
-                once.pop()()
-
         try:
             results[tid] = await run_tracker(
-                job.source, job.pipeline, job.listeners, stop, batcher=batcher, started=started
+                job.source, job.pipeline, job.listeners, stop, batcher=batcher
             )
             c = results[tid]
             log.info(
@@ -121,8 +102,6 @@ async def serve(
             log.error("tracker %s: %s", tid, exc)
             results[tid] = job.pipeline.counters
             errors.append(exc)
-        finally:
-            started()  # a tracker that ended before it streamed is settled too
 
     # the compiled kernels load (or compile, once per install) now, not on a tracker's
     # first frame or segment

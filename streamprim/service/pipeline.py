@@ -401,15 +401,13 @@ async def run_tracker(
     listeners: Sequence[Listener],
     stop: asyncio.Event | None = None,
     batcher: Any = None,
-    started: Callable[[], None] | None = None,
 ) -> Counters:
     """Feed ``source`` through ``pipeline`` to ``listeners`` until the source ends or
     ``stop`` is set; then finish the segment in progress and stop the listeners.
 
     ``batcher`` (a :class:`~streamprim.service.batching.StepBatcher` shared by the trackers
     of the process): hand each chunk to it instead of running it here, so that all trackers'
-    chunks of a loop turn run together. ``started``: called once, when every listener has
-    started (connected) and the stream is about to be read.
+    chunks of a loop turn run together.
 
     A :class:`StreamprimError` from the source (e.g. a bad recording line) ends the stream
     after everything before it has been delivered, and is re-raised.
@@ -418,20 +416,18 @@ async def run_tracker(
     info = TrackerInfo(
         pipeline.tracker, source.description, pipeline.model, model_card(pipeline.model)
     )
-    running: list[Listener] = []
+    started: list[Listener] = []
     error: BaseException | None = None
     try:
         for lst in listeners:
             await lst.start(info)
-            running.append(lst)
-        if started is not None:
-            started()
+            started.append(lst)
 
         async def stream() -> None:
             # one task for the whole stream (not one per chunk): a stop cancels it where it
             # waits for the source; the processing of a chunk is never cut in the middle
             async for chunk in source.chunks():
-                for lst in running:
+                for lst in started:
                     lst.on_samples(chunk)
                     if chunk.faults:
                         lst.on_fault(f"{chunk.faults} serial faults")
@@ -445,9 +441,9 @@ async def run_tracker(
                         # stopped while the batch runs: the chunk was received, deliver it
                         await asyncio.wait([fut])
                         if not fut.cancelled() and fut.exception() is None:
-                            dispatch(fut.result(), running)
+                            dispatch(fut.result(), started)
                         raise
-                dispatch(step, running)
+                dispatch(step, started)
                 if step.segments:
                     # let the publisher put the segment on the wire before the next chunk
                     # is processed (it needs a few loop turns: wake, publish, socket write)
@@ -473,10 +469,10 @@ async def run_tracker(
     finally:
         # finish the segment in progress: it is real data even if the stream was cut
         try:
-            dispatch(pipeline.finish(), running)
+            dispatch(pipeline.finish(), started)
         except StreamprimError as exc:  # pragma: no cover - defensive
             log.error("tracker %s: cannot finish the last segment: %s", pipeline.tracker, exc)
-        for lst in reversed(running):
+        for lst in reversed(started):
             try:
                 await lst.stop()
             except StreamprimError as exc:
