@@ -10,7 +10,8 @@ import sys
 # library's). The suite holds the compiled kernels to their numpy twins bit for bit, and a
 # rebuilt default model to the shipped one byte for byte: both hold where numpy computes
 # what libm computes, so numpy here (and in the commands the tests start) leaves its
-# AVX-512 paths out. Unsupported features in the list are ignored on other CPUs.
+# AVX-512 paths out. These are numpy 2.4's names for them; numpy ignores a feature the CPU
+# lacks, and warns (ImportWarning, hidden by default) of a name it does not dispatch.
 NUMPY_WITHOUT_AVX512 = "X86_V4 AVX512_ICL AVX512_SPR"
 os.environ.setdefault("NPY_DISABLE_CPU_FEATURES", NUMPY_WITHOUT_AVX512)
 if "numpy" in sys.modules:  # pragma: no cover - a plugin imported it before this file

@@ -175,3 +175,9 @@ def test_the_chunks_are_found_as_a_plain_walk_finds_them(
     assert sizes.tolist() == [len(w[1]) for w in rx]
     assert np.array_equal(times, np.array([w[0] for w in rx], np.float64), equal_nan=True)
     assert c.rx_bytes == len(data)
+
+
+def test_the_compiled_walk_uses_the_formats_header_size() -> None:
+    from fastrak.capturescan import HEAD
+
+    assert CHUNK.size == HEAD

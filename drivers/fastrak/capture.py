@@ -84,25 +84,6 @@ class Capture:
     truncated_bytes: int = 0
     path: str | None = None
 
-    @classmethod
-    def of_chunks(
-        cls, metadata: dict[str, Any], chunks: list[Chunk], *, path: str | None = None
-    ) -> Capture:
-        """A capture holding ``chunks`` (as written, before a file exists)."""
-        sizes = np.array([len(c.data) for c in chunks], np.int64)
-        return cls(
-            metadata,
-            b"".join(c.data for c in chunks),
-            np.cumsum(sizes) - sizes,
-            sizes,
-            np.array([c.t for c in chunks], np.float64),
-            np.array([c.direction for c in chunks], np.uint8),
-            path=path,
-        )
-
-    def __len__(self) -> int:
-        return len(self.starts)
-
     @functools.cached_property
     def chunks(self) -> list[Chunk]:
         """Every chunk, in order."""
@@ -167,7 +148,7 @@ def parse_capture(raw: bytes, *, path: str | None = None) -> Capture:
         raise CaptureError(f"header line is not JSON: {exc}", path=path, offset=len(MAGIC)) from exc
     if not isinstance(meta, dict):
         raise CaptureError("header line must be a JSON object", path=path, offset=len(MAGIC))
-    from fastrak.capturescan import HEAD, chunk_heads
+    from fastrak.capturescan import chunk_heads
 
     heads, pos, bad = chunk_heads(raw, end + 1)
     if bad >= 0:
@@ -177,13 +158,13 @@ def parse_capture(raw: bytes, *, path: str | None = None) -> Capture:
             offset=bad + 12,
         )
     # the headers' fields as columns: (chunks, 13) bytes, viewed as <d, <I and B
-    head = np.frombuffer(raw, np.uint8)[heads[:, None] + np.arange(HEAD)]
+    head = np.frombuffer(raw, np.uint8)[heads[:, None] + np.arange(CHUNK.size)]
     times = head[:, :8].copy().view("<f8").reshape(-1).astype(np.float64)
     sizes = head[:, 8:12].copy().view("<u4").reshape(-1).astype(np.int64)
     return Capture(
         meta,
         raw,
-        heads + HEAD,
+        heads + CHUNK.size,
         sizes,
         times,
         head[:, 12].copy(),
