@@ -34,7 +34,6 @@ import json
 import math
 import os
 import struct
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -99,10 +98,6 @@ class Capture:
             )
         ]
 
-    def received(self) -> Iterator[Chunk]:
-        """The chunks received from the device, in order."""
-        return (c for c in self.chunks if c.direction == RX)
-
     def received_columns(self) -> tuple[bytes, NDArray[np.int64], NDArray[np.float64]]:
         """The received chunks as a decoder takes them (:meth:`Decoder.feed_table_reads`):
         their bytes one after another, their sizes, their read times."""
@@ -134,9 +129,8 @@ def read_capture(path: str | os.PathLike[str]) -> Capture:
 
 def parse_capture(raw: bytes, *, path: str | None = None) -> Capture:
     if not raw.startswith(MAGIC):
-        one = np.array([0], np.int64)
         return Capture(
-            {}, raw, one, np.array([len(raw)], np.int64), np.array([math.nan]),
+            {}, raw, np.array([0], np.int64), np.array([len(raw)], np.int64), np.array([math.nan]),
             np.array([RX], np.uint8), plain=True, path=path,
         )  # fmt: skip
     end = raw.find(b"\n", len(MAGIC))
@@ -159,7 +153,7 @@ def parse_capture(raw: bytes, *, path: str | None = None) -> Capture:
         )
     # the headers' fields as columns: (chunks, 13) bytes, viewed as <d, <I and B
     head = np.frombuffer(raw, np.uint8)[heads[:, None] + np.arange(CHUNK.size)]
-    times = head[:, :8].copy().view("<f8").reshape(-1).astype(np.float64)
+    times = head[:, :8].copy().view("<f8").reshape(-1).astype(np.float64, copy=False)
     sizes = head[:, 8:12].copy().view("<u4").reshape(-1).astype(np.int64)
     return Capture(
         meta,
@@ -313,11 +307,10 @@ def decode_capture(
     timed = bool(len(sizes)) and bool(np.isfinite(times).all())
     # the reads go to the decoder a few MB at a time: batch j, the reads starting in
     # [j, j + 1) * _BATCH_BYTES
-    at = np.cumsum(sizes) - sizes
-    first = at // _BATCH_BYTES
+    at = np.append(np.cumsum(sizes) - sizes, len(data))  # where each read starts, and the end
+    first = at[:-1] // _BATCH_BYTES
     bounds = [0, *(np.flatnonzero(np.diff(first)) + 1).tolist(), len(sizes)]
-    ends = [*at[bounds[1:-1]].tolist(), len(data)]
-    begins = [0, *ends[:-1]]
+    edges = at[bounds].tolist()  # the batches' byte ranges in data
 
     def run(only: tuple[int, ...] | None) -> tuple[RecordTable, DecoderStats, Decoder]:
         if isinstance(lists, dict):
@@ -327,7 +320,9 @@ def decode_capture(
             dec = Decoder(lists, format=fmt, units=un, stations=only, byte_time=10.0 / baud)
         parts = [
             dec.feed_table_reads(data[b:e], sizes[lo:hi], times[lo:hi] if timed else None)
-            for (lo, hi), b, e in zip(itertools.pairwise(bounds), begins, ends, strict=True)
+            for (lo, hi), (b, e) in zip(
+                itertools.pairwise(bounds), itertools.pairwise(edges), strict=True
+            )
         ]
         parts.append(dec.flush_table())
         return RecordTable.concatenate(parts, dec.units), dec.stats, dec

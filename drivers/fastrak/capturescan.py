@@ -69,7 +69,7 @@ def _gather(
 def gather(raw: bytes | bytearray, starts: NDArray[np.int64], sizes: NDArray[np.int64]) -> bytes:
     """The byte ranges ``raw[starts[i] : starts[i] + sizes[i]]`` one after another."""
     arr = np.frombuffer(raw, np.uint8)
-    return _gather(arr, starts.astype(np.int64), sizes.astype(np.int64)).tobytes()
+    return _gather(arr, np.asarray(starts, np.int64), np.asarray(sizes, np.int64)).tobytes()
 
 
 __all__ = ["HEAD", "chunk_heads", "gather"]
