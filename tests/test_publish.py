@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import jsonschema
+import numpy as np
 import pytest
 from conftest import Mosquitto, free_port
 
@@ -485,3 +486,19 @@ def test_angles_are_batched_at_qos_0(mosquitto: Mosquitto) -> None:
     assert got[0]["schema"] == "streamprim.angles/1"
     assert len(got[0]["t"]) == len(got[0]["angles"]) == 6
     assert got[0]["angles"][5] == [2.0, 2.0, 2.0, 2.0]
+
+
+def test_the_status_refreshes_of_many_trackers_spread_over_the_interval() -> None:
+    # trackers of one process connect together; their periodic status refreshes must not
+    # all fall in the same instant (200 at once stall every tracker's frames), so each
+    # refreshes at its own phase, the same for the same tracker id on every start
+    from streamprim.publish.broker import BrokerSettings
+    from streamprim.publish.publisher import PublisherSettings, TrackerPublisher
+
+    broker = BrokerSettings.from_url("mqtt://127.0.0.1:1")
+    settings = PublisherSettings(status_interval_s=30.0)
+    phases = [TrackerPublisher(broker, f"lab{i}", settings)._status_phase for i in range(200)]
+    assert all(0.0 <= p < 30.0 for p in phases)
+    counts = np.histogram(phases, bins=10, range=(0.0, 30.0))[0]
+    assert counts.max() <= 40  # 20 a bin on average: none holds twice its share
+    assert TrackerPublisher(broker, "lab7", settings)._status_phase == phases[7]

@@ -28,6 +28,7 @@ import json
 import logging
 import math
 import time
+import zlib
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -150,6 +151,9 @@ class TrackerPublisher:
         self.last_delivered_seq: int | None = None
         self._started_at = wall()
         self._last_status = -math.inf
+        self._status_phase = self.settings.status_interval_s * (
+            zlib.crc32(self.tracker.encode()) / 2**32
+        )
         self._last_angles = -math.inf
         self._drop_logged_at = -math.inf
 
@@ -508,6 +512,11 @@ class TrackerPublisher:
                 retain=True,
             )
         await self._publish_status(client, "online")
+        # the periodic refreshes of a process's trackers spread over the interval, each at
+        # its own phase (from its id): trackers started together would otherwise all publish
+        # in the same instant, stalling every tracker's frames (measured at 200 trackers:
+        # 20-50 ms late segments every status_interval_s)
+        self._last_status -= self._status_phase
         disconnected: asyncio.Future[None] = client._disconnected
         while True:
             now = time.monotonic()
