@@ -84,11 +84,29 @@ async def serve(
     if batcher is None and len(jobs) > 1:
         batcher = StepBatcher()
 
+    unsettled = {id(job) for job in jobs}
+
+    def settled(job: TrackerJob) -> None:
+        # once every tracker streams (or has failed), what their start built (clients,
+        # connections, tasks: ~170 objects a tracker) lives as long as the service: keep it
+        # out of the collector's full passes too, which would otherwise scan it every
+        # ~10 s (measured at 200 trackers: 10-15 ms pauses, the largest of the p99)
+        if id(job) in unsettled:
+            unsettled.discard(id(job))
+            if not unsettled:
+                gc.collect()
+                gc.freeze()
+
     async def one(job: TrackerJob) -> None:
         tid = job.pipeline.tracker
         try:
             results[tid] = await run_tracker(
-                job.source, job.pipeline, job.listeners, stop, batcher=batcher
+                job.source,
+                job.pipeline,
+                job.listeners,
+                stop,
+                batcher=batcher,
+                on_started=lambda: settled(job),
             )
             c = results[tid]
             log.info(
@@ -102,6 +120,8 @@ async def serve(
             log.error("tracker %s: %s", tid, exc)
             results[tid] = job.pipeline.counters
             errors.append(exc)
+        finally:
+            settled(job)
 
     # the compiled kernels load (or compile, once per install) now, not on a tracker's
     # first frame or segment
