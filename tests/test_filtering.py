@@ -175,3 +175,52 @@ def test_designs_are_scipys_and_each_caller_gets_its_own_copy() -> None:
     assert np.array_equal(steady_state_zi(butterworth_sos(), first), ref)
     with pytest.raises(ValueError, match="n_sections, 6"):
         steady_state_zi(np.zeros((2, 5)), first)
+
+
+def test_filters_sharing_a_bank_step_together_as_each_would_alone() -> None:
+    # the live service filters one sample of every tracker in one compiled call: each
+    # filter's output and state are those of its own process(), bit for bit, also across
+    # the bank's growth, a mid-stream move into the bank and a first (steady-state) sample
+    from streamprim.stages.filter import FilterBank, process_rows
+
+    rng = np.random.default_rng(5)
+    n, k = 6, 300
+    x = np.cumsum(rng.normal(0, 3, (k, n, 4)), axis=0)
+    alone = [CausalButterworth() for _ in range(n)]
+    banked = [CausalButterworth() for _ in range(n)]
+    bank = FilterBank(4, banked[0].sections)
+    for i in range(k):
+        if i == 3:
+            for f in banked[: n // 2]:
+                bank.adopt(f)
+        if i == 40:
+            for f in banked:
+                bank.adopt(f)
+        row = np.ascontiguousarray(x[i])
+        want = np.concatenate([f.process(row[j]) for j, f in enumerate(alone)])
+        got = process_rows(banked, row)
+        assert got.tobytes() == want.tobytes()
+    for a, b in zip(alone, banked, strict=True):
+        assert a.state is not None
+        assert b.state is not None
+        assert a.state.tobytes() == b.state.tobytes()
+        assert a.samples_seen == b.samples_seen == k
+
+
+def test_a_bad_sample_among_banked_filters_names_itself_and_changes_none() -> None:
+    from streamprim.stages.filter import FilterBank, process_rows
+
+    filters = [CausalButterworth() for _ in range(3)]
+    bank = FilterBank(4, filters[0].sections)
+    for f in filters:
+        bank.adopt(f)
+    process_rows(filters, np.ones((3, 4)))
+    before = [f.state.copy() for f in filters if f.state is not None]
+    x = np.ones((3, 4))
+    x[1, 2] = np.nan
+    with pytest.raises(SegmentationError, match="sample 1, column 2"):
+        process_rows(filters, x)
+    assert [f.state.tobytes() for f in filters if f.state is not None] == [
+        b.tobytes() for b in before
+    ]
+    assert [f.samples_seen for f in filters] == [1, 1, 1]

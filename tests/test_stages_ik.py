@@ -238,3 +238,67 @@ def test_no_frame_lands_in_a_wrong_minimum() -> None:
     assert out.residual_cm.max() < 0.6
     rms = np.sqrt(np.mean(wrapped(out.angles, item.truth_angles) ** 2, axis=0))
     assert np.all(rms < [1.0, 1.0, 2.0, 1.5]), rms
+
+
+def test_the_live_case_of_many_stages_solves_together_as_each_stage_alone() -> None:
+    # the live service solves one frame of every tracker in one call: each row must be
+    # the stage's own process() of that frame, bit for bit, with its state (alignment,
+    # shoulder filter, singular-pose hold) advanced the same way, over a whole stream
+    from streamprim.stages.ik import solve_rows
+
+    recs = [fastrak_recording(6.0, seed=s)[0] for s in (3, 4, 5)]
+    calibs = []
+    for r in recs:
+        stage = OnlineIK()
+        run(stage, r.frames(), None)
+        assert stage.calibration_ is not None
+        calibs.append(stage.calibration_)
+    frames = [r.frames() for r in recs]
+    alone = [OnlineIK(c) for c in calibs]
+    together = [OnlineIK(c) for c in calibs]
+    n = min(len(f) for f in frames)
+    rows = 0
+    for i in range(n):
+        one = [frames_slice(f, i, i + 1) for f in frames]
+        want = [stage.process(fr) for stage, fr in zip(alone, one, strict=True)]
+        got = solve_rows(together, one)
+        if got is None:  # the first frame of a stream: each on its own, as process_many does
+            assert i == 0
+            got_rows = [stage.process(fr) for stage, fr in zip(together, one, strict=True)]
+            got = (
+                np.concatenate([g[0] for g in got_rows]),
+                np.concatenate([g[1] for g in got_rows]),
+            )
+        else:
+            rows += 1
+        assert got[0].tobytes() == np.concatenate([w[0] for w in want]).tobytes()
+        assert got[1].tobytes() == np.concatenate([w[1] for w in want]).tobytes()
+    assert rows == n - 1
+    for a, b in zip(alone, together, strict=True):
+        assert a._solver is not None
+        assert b._solver is not None
+        assert a._solver.state_.tobytes() == b._solver.state_.tobytes()
+        assert a._solver.last_sfe_ == b._solver.last_sfe_
+
+
+def test_the_live_case_leaves_a_bad_frame_to_the_stage_that_names_it() -> None:
+    from streamprim.stages.ik import process_many, solve_rows
+
+    rec = fastrak_recording(6.0, seed=3)[0]
+    stage = OnlineIK()
+    run(stage, rec.frames(), None)
+    stages = [OnlineIK(stage.calibration_), OnlineIK(stage.calibration_)]
+    f = rec.frames()
+    for st_ in stages:
+        st_.process(frames_slice(f, 0, 1))
+    bad = frames_slice(f, 1, 2)
+    bad = Frames(t=bad.t, positions=bad.positions.copy(), station_t=bad.station_t)
+    bad.positions[0, 2, 1] = np.nan
+    before = [s._prev_pos.copy() for s in stages if s._prev_pos is not None]
+    assert solve_rows(stages, [frames_slice(f, 1, 2), bad]) is None  # nothing changed
+    assert [s._prev_pos.tobytes() for s in stages if s._prev_pos is not None] == [
+        b.tobytes() for b in before
+    ]
+    res = process_many(stages, [frames_slice(f, 1, 2), bad])
+    assert isinstance(res[1], KinematicsError)
+    assert not isinstance(res[0], KinematicsError)

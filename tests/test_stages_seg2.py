@@ -232,3 +232,63 @@ def test_stream_equals_batch_on_corpus_recordings(
         got = run_stream(IncrementalSeg2(params, FS), t, x, chunk)
         assert as_tuples(got) == expected
         assert all(np.array_equal(s.angles, x[s.start : s.end]) for s in got)
+
+
+def _as_tuples(segs: list[ClosedSegment]) -> list[tuple[object, ...]]:
+    return [
+        (s.start, s.end, s.closed_at, s.reason, s.t.tobytes(), s.angles.tobytes()) for s in segs
+    ]
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), trackers=st.integers(1, 9))
+def test_detectors_sharing_a_bank_step_together_as_each_would_alone(
+    seed: int, trackers: int
+) -> None:
+    # the live service steps the detectors of all its trackers in one compiled call: each
+    # must close exactly the segments (bits, closing sample, reason) it closes alone, also
+    # while the bank grows, and with the trackers' own multi-sample pushes in between
+    from streamprim.stages.seg2 import Seg2Bank, push_rows
+
+    rng = np.random.default_rng(seed)
+    streams = [causal(stroke_stream(seed + i, n=700)) for i in range(trackers)]
+    alone = [IncrementalSeg2(PARAMS, FS) for _ in range(trackers)]
+    banked = [IncrementalSeg2(PARAMS, FS) for _ in range(trackers)]
+    bank = Seg2Bank(4, banked[0].max_samples)  # one slot: it grows as detectors join
+    want: list[list[ClosedSegment]] = [[] for _ in range(trackers)]
+    got: list[list[ClosedSegment]] = [[] for _ in range(trackers)]
+    i = 0
+    while i < 700:
+        if rng.random() < 0.1:  # now and then a chunk of several samples, tracker by tracker
+            k = int(rng.integers(2, 30))
+            for j in range(trackers):
+                t = np.arange(i, min(700, i + k)) / FS
+                want[j] += alone[j].push(t, streams[j][i : i + k])
+                got[j] += banked[j].push(t, streams[j][i : i + k])
+            i += k
+            continue
+        if i == 50:
+            for d in banked:
+                bank.adopt(d)  # the state moves, mid-stream
+        t = np.full(trackers, i / FS)
+        x = np.ascontiguousarray(np.stack([s[i] for s in streams]))
+        for j in range(trackers):
+            want[j] += alone[j].push(t[j : j + 1], x[j : j + 1])
+        for j, segs in enumerate(push_rows(banked, t, x)):
+            got[j] += segs
+        i += 1
+    for j in range(trackers):
+        want[j] += alone[j].flush()
+        got[j] += banked[j].flush()
+        assert _as_tuples(got[j]) == _as_tuples(want[j])
+    reasons = {s.reason for w in want for s in w}
+    assert {"rest", "flush"} & reasons
+    assert "max_duration" in reasons or trackers < 3
+
+
+def test_a_bank_refuses_a_detector_of_another_shape() -> None:
+    from streamprim.stages.seg2 import Seg2Bank
+
+    bank = Seg2Bank(4, IncrementalSeg2(fs=FS).max_samples)
+    with pytest.raises(SegmentationError, match="max_samples"):
+        bank.adopt(IncrementalSeg2(fs=60.0))

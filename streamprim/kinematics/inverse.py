@@ -1355,6 +1355,45 @@ def _solve_compiled(
     return out
 
 
+def solve_rows(solvers: Sequence[IKSolver], p: FloatArray, t: FloatArray) -> FloatArray | None:
+    """One frame for each solver (the live case of :func:`solve_many`): ``p`` ``(b, 4, 3)``
+    cm finite and C-contiguous, ``t`` ``(b,)`` s, each solver once.
+
+    Returns the angles ``(b, 4)`` deg, row j what ``solvers[j].solve(p[j:j+1], t[j:j+1])``
+    gives, bit for bit, with the solvers' state advanced the same way; None (nothing
+    changed) where the compiled solve is not available.
+    """
+    kern = _kernel()
+    if kern is None:
+        return None
+    b = len(solvers)
+    rows = np.stack([sv._row for sv in solvers])
+    q = np.concatenate([sv._q for sv in solvers])
+    tracked = np.concatenate([sv._tracked for sv in solvers])
+    state = np.stack([sv.state_ for sv in solvers])
+    rm = np.empty((b, 9))
+    er = np.empty(b)
+    angles = np.empty((b, 4))
+    resid = np.empty(b)
+    sh = np.empty((b, 3))
+    singular = np.empty(b, dtype=np.bool_)
+    kern.solve(
+        rows, q, tracked, state, np.arange(b + 1, dtype=np.int64), p, t, _kernel_cfg(),
+        rm, er, angles, resid, sh, singular,
+    )  # fmt: skip
+    sfe = angles[:, 0].tolist()
+    for j, solver in enumerate(solvers):
+        solver.state_ = state[j]
+        if singular[j]:
+            a, solver.last_sfe_ = angles_from_rotation(
+                rm[j : j + 1].reshape(-1, 3, 3), er[j : j + 1], solver.last_sfe_
+            )
+            angles[j] = a[0]
+        else:
+            solver.last_sfe_ = sfe[j]
+    return angles
+
+
 def _solve_vectorised(
     items: list[tuple[IKSolver, FloatArray, FloatArray | None]], p_all: FloatArray
 ) -> list[IKResult]:
@@ -1565,4 +1604,5 @@ __all__ = [
     "kabsch_pivot",
     "solve_fixed",
     "solve_many",
+    "solve_rows",
 ]

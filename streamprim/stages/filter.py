@@ -6,6 +6,11 @@ same). The state is initialised in steady state at the first sample ever seen (a
 had rested in that pose forever), so there is no start-up transient. Its batch twin is
 :func:`streamprim.primitives.filtering.causal`.
 
+A filter keeps its state in one slot of a :class:`FilterBank` (its own, or one shared by the
+trackers of a process), so that one compiled call filters one sample of every filter of the
+bank (:func:`process_rows`): the live service's step for all its trackers' frames of a loop
+turn.
+
 The filter delays the signal by its group delay: 7.7 samples (257 ms at 30 Hz) for slow
 movement, rising towards the cutoff (see docs/segmentation.md).
 """
@@ -13,6 +18,7 @@ movement, rising towards the cutoff (see docs/segmentation.md).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NoReturn
 
 import numpy as np
@@ -56,6 +62,86 @@ def _sosfilt(coef: FloatArray, state: FloatArray, x: FloatArray, out: FloatArray
     return -1
 
 
+@jit
+def _sosfilt_rows(
+    coef: FloatArray,
+    state: FloatArray,
+    slots: npt.NDArray[np.int64],
+    x: FloatArray,
+    out: FloatArray,
+) -> int:
+    """:func:`_sosfilt` of one sample ``x[j]`` for the filter in slot ``slots[j]`` (its
+    coefficients ``coef[slot]`` ``(s, 5)``, its state ``state[slot]`` ``(c, 2 s)``), for
+    each j: the same operations in the same order, so the same bits.
+
+    Returns -1, or the first j whose sample is not finite, having changed nothing."""
+    for j in range(x.shape[0]):
+        for ch in range(x.shape[1]):
+            if not math.isfinite(x[j, ch]):
+                return j
+    for j in range(x.shape[0]):
+        f = slots[j]
+        for ch in range(x.shape[1]):
+            xc = x[j, ch]
+            k = 0
+            for sec in range(coef.shape[1]):
+                xn = coef[f, sec, 0] * xc + state[f, ch, k]
+                state[f, ch, k] = coef[f, sec, 1] * xc - coef[f, sec, 3] * xn + state[f, ch, k + 1]
+                state[f, ch, k + 1] = coef[f, sec, 2] * xc - coef[f, sec, 4] * xn
+                xc = xn
+                k += 2
+            out[j, ch] = xc
+    return -1
+
+
+class FilterBank:
+    """The state of several :class:`CausalButterworth` filters with the same channels and
+    number of sections, one slot each: ``coef`` ``(slots, s, 5)``, ``state``
+    ``(slots, c, 2 s)``, ``ready`` ``(slots,)`` (the state is set: a first sample was
+    seen). Grows by doubling; a slot lives as long as the bank."""
+
+    coef: FloatArray
+    state: FloatArray
+    ready: npt.NDArray[np.bool_]
+
+    def __init__(self, channels: int, sections: int, size: int = 1) -> None:
+        self.channels = channels
+        self.sections = sections
+        self.used = 0
+        self._alloc(max(1, size))
+
+    def _alloc(self, size: int) -> None:
+        n = self.used
+        old = None if n == 0 else (self.coef, self.state, self.ready)
+        self.coef = np.zeros((size, self.sections, 5), dtype=np.float64)
+        self.state = np.zeros((size, self.channels, 2 * self.sections), dtype=np.float64)
+        self.ready = np.zeros(size, dtype=np.bool_)
+        if old is not None:
+            self.coef[:n], self.state[:n], self.ready[:n] = old[0][:n], old[1][:n], old[2][:n]
+
+    def take(self) -> int:
+        """A fresh slot (no state)."""
+        if self.used == self.ready.shape[0]:
+            self._alloc(2 * self.ready.shape[0])
+        k = self.used
+        self.used += 1
+        return k
+
+    def adopt(self, filt: CausalButterworth) -> None:
+        """Move ``filt``'s coefficients and state into a slot of this bank."""
+        if (filt.channels, filt.sections) != (self.channels, self.sections):
+            raise SegmentationError(
+                f"FilterBank for {self.channels} channels and {self.sections} sections "
+                f"cannot hold a filter with {filt.channels} and {filt.sections}"
+            )
+        if filt._bank is self:
+            return
+        k = self.take()
+        src, j = filt._bank, filt._slot
+        self.coef[k], self.state[k], self.ready[k] = src.coef[j], src.state[j], src.ready[j]
+        filt._bank, filt._slot = self, k
+
+
 class CausalButterworth:
     """Streaming low-pass filter with carried state.
 
@@ -81,9 +167,16 @@ class CausalButterworth:
         self._coef = np.ascontiguousarray(self._sos[:, [0, 1, 2, 4, 5]])
         # The carried state, per channel: [z0 of section 0, z1 of section 0, z0 of section 1,
         # ...], advanced in place by the compiled loop (a few microseconds for a live
-        # one-sample chunk, where a call of sosfilt costs some 50)
-        self._state: FloatArray | None = None
+        # one-sample chunk, where a call of sosfilt costs some 50), in a bank's slot
+        self._bank = FilterBank(channels, self._coef.shape[0])
+        self._slot = self._bank.take()
+        self._bank.coef[self._slot] = self._coef
         self.samples_seen = 0
+
+    @property
+    def sections(self) -> int:
+        """Second-order sections in the cascade (``ceil(order / 2)``)."""
+        return int(self._coef.shape[0])
 
     @property
     def sos(self) -> FloatArray:
@@ -91,9 +184,17 @@ class CausalButterworth:
         return self._sos.copy()
 
     @property
+    def _state(self) -> FloatArray | None:
+        """This filter's state in its bank ``(channels, 2 sections)`` (a view), or None
+        before the first sample."""
+        b, k = self._bank, self._slot
+        return b.state[k] if b.ready[k] else None
+
+    @property
     def state(self) -> FloatArray | None:
         """The carried filter state ``(sections, 2, channels)``, or None before the first sample."""
-        return None if self._state is None else self._zi_array(self._state)
+        st = self._state
+        return None if st is None else self._zi_array(st)
 
     def _zi_array(self, state: FloatArray) -> FloatArray:
         c, s = self.channels, self._coef.shape[0]
@@ -123,14 +224,16 @@ class CausalButterworth:
         if n == 0:
             return np.empty((0, self.channels), dtype=np.float64)
         arr = np.ascontiguousarray(arr)
-        if self._state is None:
+        b, k = self._bank, self._slot
+        if not b.ready[k]:
             # the first sample sets the steady state: check the chunk before using it
             if not np.isfinite(arr).all():
                 self._not_finite(arr, int(np.flatnonzero(~np.isfinite(arr))[0]))
             zi0 = steady_state_zi(self._sos, arr[0])  # (s, 2, c)
-            self._state = np.ascontiguousarray(zi0.transpose(2, 0, 1).reshape(self.channels, -1))
+            b.state[k] = zi0.transpose(2, 0, 1).reshape(self.channels, -1)
+            b.ready[k] = True
         out = np.empty((n, self.channels))
-        bad = _sosfilt(self._coef, self._state, arr, out)  # checks finiteness first
+        bad = _sosfilt(self._coef, b.state[k], arr, out)  # checks finiteness first
         if bad >= 0:
             self._not_finite(arr, bad)
         self.samples_seen += n
@@ -145,7 +248,7 @@ class CausalButterworth:
 
     def reset(self) -> None:
         """Forget the stream: the next sample starts it again in steady state."""
-        self._state = None
+        self._bank.ready[self._slot] = False
         self.samples_seen = 0
 
     def clone(self) -> CausalButterworth:
@@ -158,4 +261,30 @@ class CausalButterworth:
         )
 
 
-__all__ = ["CausalButterworth"]
+def process_rows(filters: Sequence[CausalButterworth], x: FloatArray) -> FloatArray:
+    """One sample for each filter: ``x`` ``(b, channels)`` (C-contiguous), each filter once.
+
+    What each filter's own ``process(x[j])`` gives, bit for bit; one compiled call when all
+    share one :class:`FilterBank` and have seen a sample before, else filter by filter.
+
+    Raises:
+        SegmentationError: a sample is not finite (no filter has changed).
+    """
+    b = len(filters)
+    bank = filters[0]._bank
+    if b > 1 and all(f._bank is bank and bank.ready[f._slot] for f in filters):
+        slots = np.fromiter((f._slot for f in filters), np.int64, b)
+        out = np.empty_like(x)
+        bad = _sosfilt_rows(bank.coef, bank.state, slots, x, out)
+        if bad < 0:
+            for f in filters:
+                f.samples_seen += 1
+            return out
+    bad_rows = np.flatnonzero(~np.isfinite(x).all(axis=1))
+    if bad_rows.shape[0]:  # name it, as its filter's own process would
+        j = int(bad_rows[0])
+        filters[j].process(x[j])
+    return np.concatenate([f.process(x[j]) for j, f in enumerate(filters)])
+
+
+__all__ = ["CausalButterworth", "FilterBank", "process_rows"]

@@ -222,8 +222,19 @@ class FrameAssembler:
             # exactly one whole frame and nothing in progress (a live read of one cycle):
             # the frame is the chunk itself (copied)
             self.frames_out += 1
+            s = self.stations
+            st = t.astype(np.float64).reshape(1, s)  # copies, as _frames does
             return AssembledFrames(
-                self._frames([t], [xyz], None if ori_rows is None else [ori_rows]), ()
+                Frames(
+                    t=st[:, 0].copy(),
+                    positions=xyz.astype(np.float64).reshape(1, s, 3),
+                    station_t=st,
+                    orientation=None
+                    if ori_rows is None
+                    else np.array([ori_rows], dtype=np.float64),
+                    orientation_kind=self.orientation_kind,
+                ),
+                (),
             )
         s = self.stations
         for x in st_l:

@@ -95,6 +95,26 @@ def _align_frames(
                     out[i, k, d] = pos[i, k, d]
 
 
+@jit
+def _align_rows(
+    t: FloatArray,
+    pos: FloatArray,
+    st: FloatArray,
+    prev_pos: FloatArray,
+    prev_st: FloatArray,
+    max_gap: float,
+    out: FloatArray,
+) -> None:
+    """:func:`_align_frames` of one frame ``j`` of each of several streams (``t`` ``(b,)``,
+    ``pos`` ``(b, s, 3)``, ``st`` ``(b, s)``, each stream's previous sample ``prev_pos[j]``,
+    ``prev_st[j]``), frame by frame: the same arithmetic, so the same bits."""
+    for j in range(pos.shape[0]):
+        _align_frames(
+            t[j : j + 1], pos[j : j + 1], st[j : j + 1], prev_pos[j], prev_st[j], False,
+            max_gap, out[j : j + 1],
+        )  # fmt: skip
+
+
 STATIONS = 4
 
 
@@ -372,6 +392,46 @@ def process_many(
     return out
 
 
+def solve_rows(
+    stages: Sequence[OnlineIK], frames: Sequence[Frames]
+) -> tuple[FloatArray, FloatArray] | None:
+    """The live case of :func:`process_many`, together: every stage calibrated, aligning
+    its stations and past its first frame, each with one finite frame of 4 stations.
+
+    Returns ``(t (b,), angles (b, 4))``: row j is what ``stages[j].process(frames[j])``
+    gives, bit for bit, with the stages' state advanced the same way; or None, having
+    changed nothing, where the case does not apply (then :func:`process_many`).
+    """
+    from streamprim.kinematics.inverse import solve_rows as solve
+
+    for stage, fr in zip(stages, frames, strict=True):
+        if (
+            stage._solver is None
+            or not stage.align_stations
+            or stage._prev_pos is None
+            or stage._prev_st is None
+            or fr.t.shape[0] != 1
+            or fr.positions.shape[1] != STATIONS
+        ):
+            return None
+    t = np.concatenate([fr.t for fr in frames]).astype(np.float64, copy=False)
+    pos = np.concatenate([fr.positions for fr in frames]).astype(np.float64, copy=False)
+    if not (np.isfinite(pos).all() and np.isfinite(t).all()):
+        return None  # process_many names the bad frame, tracker by tracker
+    st = np.concatenate([fr.station_t for fr in frames]).astype(np.float64, copy=False)
+    prev_pos = np.stack([stage._prev_pos for stage in stages])  # type: ignore[misc]
+    prev_st = np.stack([stage._prev_st for stage in stages])  # type: ignore[misc]
+    aligned = np.empty_like(pos)
+    _align_rows(t, pos, st, prev_pos, prev_st, MAX_ALIGN_GAP_S, aligned)
+    angles = solve([stage._solver for stage in stages if stage._solver is not None], aligned, t)
+    if angles is None:
+        return None
+    for j, stage in enumerate(stages):
+        stage._prev_pos = pos[j]
+        stage._prev_st = st[j]
+    return t, angles
+
+
 def recording_angles(
     rec: Recording,
     calibration: Calibration | None = None,
@@ -408,4 +468,5 @@ __all__ = [
     "process_many",
     "recording_angles",
     "recording_ik",
+    "solve_rows",
 ]

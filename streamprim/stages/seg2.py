@@ -13,6 +13,11 @@ as soon as its end is certain:
 Memory is bounded: only the open segment is kept, at most ``max_samples + 1`` samples
 (``max_duration_s * fs + 1``; 241 samples of 4 angles at the defaults).
 
+A detector keeps its state in one slot of a :class:`Seg2Bank` (its own, or one shared by the
+trackers of a process): the one-sample step of every detector of a bank is one compiled
+call (:func:`push_rows`), which the live service runs for all its trackers' frames of a
+loop turn at once; a detector alone runs the same kernel on its own slot.
+
 On the same causally filtered signal, the segments pushed out (plus those of ``flush()``)
 equal batch ``seg2_closing(angles, fs, params)``, segment for segment and ``closed_at`` for
 ``closed_at``, whatever the chunking.
@@ -21,7 +26,7 @@ equal batch ``seg2_closing(angles, fs, params)``, segment for segment and ``clos
 from __future__ import annotations
 
 import itertools
-import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -29,6 +34,7 @@ import numpy as np
 import numpy.typing as npt
 
 from streamprim.errors import SegmentationError
+from streamprim.jit import jit
 from streamprim.primitives.segmentation import (
     DEFAULT_FS,
     Seg2Params,
@@ -89,6 +95,137 @@ def _resolve(params: Seg2Params | float | None) -> Seg2Params:
     return Seg2Params(threshold=float(params))
 
 
+# a slot's integer state: samples seen, whether a previous sample exists, whether a segment
+# is open, its first sample's index, the samples it holds; its float state: the previous
+# sample's time and z; its settings: fs and threshold (float), max_samples (integer)
+_SEEN, _HAS_LAST, _OPEN, _START, _LEN, _MAX = range(6)
+_LAST_T, _LAST_Z, _FS, _THRESHOLD = range(4)
+
+
+class Seg2Bank:
+    """The state of several :class:`IncrementalSeg2` detectors with the same channels and
+    ``max_samples``, one slot each, in arrays the compiled step indexes by slot.
+
+    ``si`` ``(slots, 6)`` and ``sf`` ``(slots, 4)`` the scalar state and settings (see the
+    ``_SEEN`` ... names), ``lx`` ``(slots, c)`` the previous sample, ``bt``, ``bx``, ``bz``
+    the open segment's times, angles and z (``max_samples + 1`` rows per slot). Grows by
+    doubling; a slot lives as long as the bank.
+    """
+
+    si: npt.NDArray[np.int64]
+    sf: FloatArray
+    lx: FloatArray
+    bt: FloatArray
+    bx: FloatArray
+    bz: FloatArray
+
+    def __init__(self, channels: int, max_samples: int, size: int = 1) -> None:
+        self.channels = channels
+        self.max_samples = max_samples
+        self.used = 0
+        self._alloc(max(1, size))
+
+    def _alloc(self, size: int) -> None:
+        cap, c = self.max_samples + 1, self.channels
+        old = None if self.used == 0 else (self.si, self.sf, self.lx, self.bt, self.bx, self.bz)
+        self.si = np.zeros((size, 6), dtype=np.int64)
+        self.sf = np.zeros((size, 4), dtype=np.float64)
+        self.lx = np.zeros((size, c), dtype=np.float64)
+        self.bt = np.empty((size, cap), dtype=np.float64)
+        self.bx = np.empty((size, cap, c), dtype=np.float64)
+        self.bz = np.empty((size, cap), dtype=np.float64)
+        if old is not None:
+            n = self.used
+            for new, prev in zip(
+                (self.si, self.sf, self.lx, self.bt, self.bx, self.bz), old, strict=True
+            ):
+                new[:n] = prev[:n]
+
+    def take(self) -> int:
+        """A fresh slot (zeroed state)."""
+        if self.used == self.si.shape[0]:
+            self._alloc(2 * self.si.shape[0])
+        k = self.used
+        self.used += 1
+        return k
+
+    def adopt(self, det: IncrementalSeg2) -> None:
+        """Move ``det``'s state into a slot of this bank (it goes on where it was)."""
+        if (det.channels, det.max_samples) != (self.channels, self.max_samples):
+            raise SegmentationError(
+                f"Seg2Bank for {self.channels} channels and max_samples {self.max_samples} "
+                f"cannot hold a detector with {det.channels} and {det.max_samples}"
+            )
+        if det._bank is self:
+            return
+        k = self.take()
+        src, j = det._bank, det._slot
+        for name in ("si", "sf", "lx", "bt", "bx", "bz"):
+            getattr(self, name)[k] = getattr(src, name)[j]
+        det._bank, det._slot = self, k
+
+
+@jit
+def _step_rows(
+    slots: npt.NDArray[np.int64],
+    t: FloatArray,
+    x: FloatArray,
+    si: npt.NDArray[np.int64],
+    sf: FloatArray,
+    lx: FloatArray,
+    bt: FloatArray,
+    bx: FloatArray,
+    bz: FloatArray,
+    code: npt.NDArray[np.int64],
+    length: npt.NDArray[np.int64],
+) -> None:
+    """One sample ``t[j]``, ``x[j]`` for the detector in slot ``slots[j]``, for each j
+    (finite values; each slot at most once).
+
+    ``code[j]``: 0 nothing closed; 1 the open segment ended at rest (``length[j]`` samples,
+    still in the slot's buffer); 2 the open segment holds ``max_samples + 1`` samples and
+    must be cut. z is ``(x - prev) * fs`` squared and summed column by column, the
+    operations and order of the vectorised path, so the bits agree.
+    """
+    for j in range(slots.shape[0]):
+        k = slots[j]
+        i = si[k, _SEEN]
+        z = 0.0
+        moving = False
+        code[j] = 0
+        if si[k, _HAS_LAST]:
+            fs = sf[k, _FS]
+            for c in range(x.shape[1]):
+                v = (x[j, c] - lx[k, c]) * fs
+                z = v * v if c == 0 else z + v * v
+            moving = z > sf[k, _THRESHOLD]
+        if moving:
+            if not si[k, _OPEN]:
+                si[k, _OPEN] = 1
+                si[k, _START] = i - 1
+                bt[k, 0] = sf[k, _LAST_T]
+                bx[k, 0, :] = lx[k, :]
+                bz[k, 0] = sf[k, _LAST_Z]
+                si[k, _LEN] = 1
+            n = si[k, _LEN]
+            bt[k, n] = t[j]
+            bx[k, n, :] = x[j, :]
+            bz[k, n] = z
+            si[k, _LEN] = n + 1
+            if n + 1 > si[k, _MAX]:
+                code[j] = 2
+        elif si[k, _OPEN]:
+            code[j] = 1
+            length[j] = si[k, _LEN]
+            si[k, _OPEN] = 0
+            si[k, _LEN] = 0
+        si[k, _SEEN] = i + 1
+        sf[k, _LAST_T] = t[j]
+        lx[k, :] = x[j, :]
+        sf[k, _LAST_Z] = z
+        si[k, _HAS_LAST] = 1
+
+
 class IncrementalSeg2:
     """Streaming SEG-2 detector with bounded memory.
 
@@ -99,7 +236,8 @@ class IncrementalSeg2:
         channels: angles per sample (4).
 
     ``push(t (n,), angles (n, channels))`` returns the segments closed by these samples;
-    ``flush()`` ends the stream; ``reset()`` starts a new one.
+    ``flush()`` ends the stream; ``reset()`` starts a new one. The state lives in a slot of
+    a :class:`Seg2Bank` (its own until a bank adopts it).
     """
 
     def __init__(
@@ -111,23 +249,21 @@ class IncrementalSeg2:
         if isinstance(channels, bool) or not isinstance(channels, int) or channels < 1:
             raise SegmentationError(f"channels must be an integer >= 1, got {channels!r}")
         self.channels = channels
-        cap = self.max_samples + 1
-        self._bt = np.empty(cap, dtype=np.float64)
-        self._bx = np.empty((cap, channels), dtype=np.float64)
-        self._bz = np.empty(cap, dtype=np.float64)
+        self._bank = Seg2Bank(channels, self.max_samples)
+        self._slot = self._bank.take()
         self.reset()
 
     # -- state ---------------------------------------------------------------------------
 
     def reset(self) -> None:
         """Forget the stream; the next sample is sample 0 of a new one."""
-        self.samples_seen = 0
-        self._last_t = 0.0
-        self._last_x: FloatArray | None = None
-        self._last_z = 0.0
-        self._open = False
-        self._start = 0
-        self._len = 0
+        b, k = self._bank, self._slot
+        b.si[k] = 0
+        b.si[k, _MAX] = self.max_samples
+        b.sf[k] = 0.0
+        b.sf[k, _FS] = self.fs
+        b.sf[k, _THRESHOLD] = self.params.threshold
+        b.lx[k] = 0.0
         self._flushed = False
 
     def clone(self) -> IncrementalSeg2:
@@ -135,14 +271,26 @@ class IncrementalSeg2:
         return IncrementalSeg2(self.params, self.fs, self.channels)
 
     @property
+    def flushed(self) -> bool:
+        """Whether the stream has ended (``flush()``; ``reset()`` starts a new one)."""
+        return self._flushed
+
+    @property
+    def samples_seen(self) -> int:
+        """Samples pushed since the last reset."""
+        return int(self._bank.si[self._slot, _SEEN])
+
+    @property
     def open_start(self) -> int | None:
         """Index of the first sample of the open segment, or None at rest."""
-        return self._start if self._open else None
+        si = self._bank.si[self._slot]
+        return int(si[_START]) if si[_OPEN] else None
 
     @property
     def open_length(self) -> int:
         """Samples held for the open segment (0 at rest); never above ``max_samples + 1``."""
-        return self._len if self._open else 0
+        si = self._bank.si[self._slot]
+        return int(si[_LEN]) if si[_OPEN] else 0
 
     # -- streaming -----------------------------------------------------------------------
 
@@ -174,132 +322,87 @@ class IncrementalSeg2:
         n = tt.shape[0]
         if n == 0:
             return []
-        if n == 1:  # the live path: scalar checks cost less than two array reductions
-            finite = math.isfinite(tt[0]) and all(map(math.isfinite, xx[0].tolist()))
-        else:
-            finite = bool(np.isfinite(xx).all() and np.isfinite(tt).all())
-        if not finite:
+        if not (np.isfinite(xx).all() and np.isfinite(tt).all()):
             bad = int(np.flatnonzero(~(np.isfinite(tt) & np.all(np.isfinite(xx), axis=1)))[0])
             raise SegmentationError(
                 f"IncrementalSeg2.push: sample {self.samples_seen + bad} is not finite "
                 f"(t={float(tt[bad])!r}, angles={xx[bad].tolist()!r})"
             )
-        if n == 1:
-            return self._push_one(float(tt[0]), xx[0])
-        prev = xx[0] if self._last_x is None else self._last_x
+        if n == 1:  # the live path: the compiled one-sample step on this slot
+            return push_rows([self], tt, np.ascontiguousarray(xx))[0]
+        b, k = self._bank, self._slot
+        si, sf, lx = b.si[k], b.sf[k], b.lx[k]
+        has_last = bool(si[_HAS_LAST])
+        prev = lx if has_last else xx[0]
         diff = np.empty_like(xx)
         diff[0] = xx[0] - prev
         diff[1:] = xx[1:] - xx[:-1]
         z = z_from_velocity(velocity_from_difference(diff, self.fs))
         moving = z > self.params.threshold
-        if self._last_x is None:
+        if not has_last:
             moving[0] = False  # sample 0 of a stream is at rest by definition (v[0] = 0)
 
         out: list[ClosedSegment] = []
-        g0 = self.samples_seen
+        g0 = int(si[_SEEN])
         cuts = (np.flatnonzero(moving[1:] != moving[:-1]) + 1).tolist()
         for p, q in itertools.pairwise([0, *cuts, n]):
             if moving[p]:
-                if not self._open:
-                    self._open = True
-                    self._start = g0 + p - 1
-                    self._len = 0
+                if not si[_OPEN]:
+                    si[_OPEN] = 1
+                    si[_START] = g0 + p - 1
+                    si[_LEN] = 0
                     if p == 0:
-                        assert self._last_x is not None  # moving[0] is False on sample 0
                         self._append(
-                            np.array([self._last_t]),
-                            self._last_x[np.newaxis, :],
-                            np.array([self._last_z]),
+                            np.array([sf[_LAST_T]]), lx[np.newaxis, :], np.array([sf[_LAST_Z]])
                         )
                     else:
                         self._append(tt[p - 1 : p], xx[p - 1 : p], z[p - 1 : p])
                 self._extend(tt[p:q], xx[p:q], z[p:q], out)
-            elif self._open:
-                self._emit(self._len, g0 + p, "rest", out)
-                self._open = False
-                self._len = 0
-        self.samples_seen = g0 + n
-        self._last_t = float(tt[-1])
-        self._last_x = xx[-1].copy()
-        self._last_z = float(z[-1])
+            elif si[_OPEN]:
+                self._emit(int(si[_LEN]), g0 + p, "rest", out)
+                si[_OPEN] = 0
+                si[_LEN] = 0
+        si[_SEEN] = g0 + n
+        sf[_LAST_T] = tt[-1]
+        lx[:] = xx[-1]
+        sf[_LAST_Z] = z[-1]
+        si[_HAS_LAST] = 1
         return out
-
-    def _push_one(self, t: float, row: FloatArray) -> list[ClosedSegment]:
-        """One sample, with scalar arithmetic (the live path's usual chunk).
-
-        Computes z with the same operations in the same order as the vectorised path
-        (``(x - prev) * fs``, squares summed column by column), so the bits agree.
-        """
-        out: list[ClosedSegment] = []
-        i = self.samples_seen
-        moving = False
-        z = 0.0
-        if self._last_x is not None:
-            first = True
-            for a, b in zip(row.tolist(), self._last_x.tolist(), strict=True):
-                v = (a - b) * self.fs
-                z = v * v if first else z + v * v
-                first = False
-            moving = z > self.params.threshold
-        if moving:
-            if not self._open:
-                assert self._last_x is not None
-                self._open = True
-                self._start = i - 1
-                self._len = 0
-                self._put(self._last_t, self._last_x, self._last_z)
-            self._put(t, row, z)
-            if self._len > self.max_samples:
-                self._cut(out)
-        elif self._open:
-            self._emit(self._len, i, "rest", out)
-            self._open = False
-            self._len = 0
-        self.samples_seen = i + 1
-        self._last_t = t
-        self._last_x = row.copy()
-        self._last_z = z
-        return out
-
-    def _put(self, t: float, x: FloatArray, z: float) -> None:
-        k = self._len
-        self._bt[k] = t
-        self._bx[k] = x
-        self._bz[k] = z
-        self._len = k + 1
 
     def flush(self) -> list[ClosedSegment]:
         """End the stream: emit the open segment if it is long enough."""
         out: list[ClosedSegment] = []
-        if self._open:
-            self._emit(self._len, self.samples_seen, "flush", out)
-            self._open = False
-            self._len = 0
+        si = self._bank.si[self._slot]
+        if si[_OPEN]:
+            self._emit(int(si[_LEN]), int(si[_SEEN]), "flush", out)
+            si[_OPEN] = 0
+            si[_LEN] = 0
         self._flushed = True
         return out
 
     # -- internals -----------------------------------------------------------------------
 
     def _append(self, t: FloatArray, x: FloatArray, z: FloatArray) -> None:
-        k = t.shape[0]
-        self._bt[self._len : self._len + k] = t
-        self._bx[self._len : self._len + k] = x
-        self._bz[self._len : self._len + k] = z
-        self._len += k
+        b, k = self._bank, self._slot
+        n, m = int(b.si[k, _LEN]), t.shape[0]
+        b.bt[k, n : n + m] = t
+        b.bx[k, n : n + m] = x
+        b.bz[k, n : n + m] = z
+        b.si[k, _LEN] = n + m
 
     def _emit(
         self, length: int, closed_at: int, reason: CloseReason, out: list[ClosedSegment]
     ) -> None:
-        if (
-            length >= self.min_samples
-            and amplitude_deg(self._bx[:length]) >= self.params.min_amplitude_deg
-        ):
+        b, k = self._bank, self._slot
+        bx = b.bx[k, :length]
+        if length >= self.min_samples and amplitude_deg(bx) >= self.params.min_amplitude_deg:
+            start = int(b.si[k, _START])
             out.append(
                 ClosedSegment(
-                    start=self._start,
-                    end=self._start + length,
-                    t=self._bt[:length].copy(),
-                    angles=self._bx[:length].copy(),
+                    start=start,
+                    end=start + length,
+                    t=b.bt[k, :length].copy(),
+                    angles=bx.copy(),
                     closed_at=closed_at,
                     reason=reason,
                 )
@@ -311,8 +414,9 @@ class IncrementalSeg2:
         """Append moving samples to the open segment, cutting it at ``max_samples``."""
         k, m = 0, t.shape[0]
         hi = self.max_samples
+        si = self._bank.si[self._slot]
         while k < m:
-            room = hi - self._len
+            room = hi - int(si[_LEN])
             if m - k <= room:
                 self._append(t[k:], x[k:], z[k:])
                 return
@@ -328,17 +432,52 @@ class IncrementalSeg2:
         """The open segment holds ``max_samples + 1`` samples: cut it at its slowest sample,
         as batch ``split_long`` does, and keep the rest open."""
         lo, hi = self.min_samples, self.max_samples
-        c = lo + int(np.argmin(self._bz[lo : hi + 1]))
-        self._emit(c, self._start + hi, "max_duration", out)
+        b, k = self._bank, self._slot
+        c = lo + int(np.argmin(b.bz[k, lo : hi + 1]))
+        start = int(b.si[k, _START])
+        self._emit(c, start + hi, "max_duration", out)
         rem = hi + 1 - c
-        self._bt[:rem] = self._bt[c : hi + 1].copy()
-        self._bx[:rem] = self._bx[c : hi + 1].copy()
-        self._bz[:rem] = self._bz[c : hi + 1].copy()
-        self._len = rem
-        self._start += c
+        b.bt[k, :rem] = b.bt[k, c : hi + 1].copy()
+        b.bx[k, :rem] = b.bx[k, c : hi + 1].copy()
+        b.bz[k, :rem] = b.bz[k, c : hi + 1].copy()
+        b.si[k, _LEN] = rem
+        b.si[k, _START] = start + c
 
     def __repr__(self) -> str:
         return f"IncrementalSeg2(params={self.params!r}, fs={self.fs}, channels={self.channels})"
 
 
-__all__ = ["ClosedSegment", "IncrementalSeg2"]
+def push_rows(
+    dets: Sequence[IncrementalSeg2], t: FloatArray, x: FloatArray
+) -> list[list[ClosedSegment]]:
+    """One sample for each detector: ``t`` ``(b,)``, ``x`` ``(b, channels)`` (C-contiguous,
+    finite, checked by the caller), each detector once, none flushed.
+
+    What each detector's own ``push(t[j], x[j])`` gives, with one compiled call for the
+    detectors of each :class:`Seg2Bank` (all of them, once a bank has adopted them).
+    """
+    b = len(dets)
+    code = np.empty(b, dtype=np.int64)
+    length = np.empty(b, dtype=np.int64)
+    bank = dets[0]._bank
+    if all(d._bank is bank for d in dets):
+        slots = np.fromiter((d._slot for d in dets), np.int64, b)
+        _step_rows(slots, t, x, bank.si, bank.sf, bank.lx, bank.bt, bank.bx, bank.bz, code, length)
+    else:
+        for j, d in enumerate(dets):
+            bk = d._bank
+            _step_rows(
+                np.array([d._slot]), t[j : j + 1], x[j : j + 1], bk.si, bk.sf, bk.lx, bk.bt,
+                bk.bx, bk.bz, code[j : j + 1], length[j : j + 1],
+            )  # fmt: skip
+    out: list[list[ClosedSegment]] = [[] for _ in range(b)]
+    for j in np.flatnonzero(code).tolist():
+        d = dets[j]
+        if code[j] == 1:
+            d._emit(int(length[j]), d.samples_seen - 1, "rest", out[j])
+        else:
+            d._cut(out[j])
+    return out
+
+
+__all__ = ["ClosedSegment", "IncrementalSeg2", "Seg2Bank", "push_rows"]
