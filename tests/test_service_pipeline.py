@@ -396,3 +396,50 @@ def test_kernel_warm_up_says_when_it_is_compiling(monkeypatch: pytest.MonkeyPatc
     asyncio.run(slow())
     assert notices == ["compiling"]
     assert release.is_set()
+
+
+def test_a_bad_chunk_ends_its_own_tracker_and_the_batch_goes_on() -> None:
+    """A tracker whose source hands over a malformed chunk (a station number out of range)
+    in the middle of its stream ends with that error, named; the trackers batched with it
+    publish every segment their recordings give, and serve() reports the error."""
+    from streamprim.errors import RecordingError
+    from streamprim.service.batching import StepBatcher
+    from streamprim.service.daemon import TrackerJob, serve
+
+    model = PrimitiveModel.load(model_path())
+    recs = [read_recording(p) for p in corpus_paths()]
+    recs = [recs[0], recs[-1], recs[0]]
+
+    class FrameByFrame:
+        description = "frames"
+        orientation_kind = None
+        stations = 4
+
+        def __init__(self, rec: object, bad_at: int | None) -> None:
+            self.rec, self.bad_at = rec, bad_at
+
+        async def chunks(self):  # type: ignore[no-untyped-def]
+            r = self.rec
+            for f, a in enumerate(range(0, len(r), 4)):  # type: ignore[arg-type]
+                st_ = r.station[a : a + 4].copy()  # type: ignore[attr-defined]
+                if f == self.bad_at:
+                    st_[2] = 9
+                yield StationChunk(r.t[a : a + 4], st_, r.xyz[a : a + 4])  # type: ignore[attr-defined]
+                await asyncio.sleep(0)
+
+    cols = [CollectListener() for _ in recs]
+    jobs = [
+        TrackerJob(FrameByFrame(r, 150 if i == 1 else None), TrackerPipeline(f"t{i}", model), [c])
+        for i, (r, c) in enumerate(zip(recs, cols, strict=True))
+    ]
+    batcher = StepBatcher()
+    with pytest.raises(RecordingError, match="station"):
+        asyncio.run(serve(jobs, asyncio.Event(), batcher))
+    assert batcher.largest == len(jobs)
+    for i in (0, 2):
+        want = classify_recording(recs[i], model, tracker=f"t{i}")
+        assert [_strip_rate(comparable(m)) for m in cols[i].segments] == [
+            _strip_rate(comparable(m)) for m in want
+        ]
+    # frames 0..149 went through; the 150th ended the stream
+    assert jobs[1].pipeline.counters.frames == 150 < jobs[0].pipeline.counters.frames

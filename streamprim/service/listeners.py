@@ -74,6 +74,11 @@ class PublisherListener(Listener):
                 self.broker.url,
             )
 
+    def wants(self, event: str) -> bool:
+        if event == "angles":
+            return self.settings.angles  # the angles topic is off by default
+        return super().wants(event)
+
     def on_angles(self, angles: AnglesChunk) -> None:
         if self.publisher is not None:
             self.publisher.submit_angles(angles.t, angles.filtered)

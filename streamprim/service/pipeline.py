@@ -15,7 +15,7 @@ import contextlib
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -80,15 +80,39 @@ class TrackerInfo:
     model_card: dict[str, Any]
 
 
-@dataclass(frozen=True, eq=False)
 class StepOutput:
     """What one chunk produced: its angles and the segments it closed (with the
-    ``perf_counter`` time the closing chunk arrived, for latency)."""
+    ``perf_counter`` time the closing chunk arrived, for latency), and the complete frames
+    assembled from it (:class:`~streamprim.recordings.Frames`).
 
-    angles: AnglesChunk | None
-    segments: list[SegmentMessage] = field(default_factory=list)
-    arrived: float = 0.0
-    frames: Any = None  # the complete frames assembled from the chunk (recordings.Frames)
+    ``rows``: ``(t, raw, filtered, j)``, row j of a batch's arrays, for angles made only
+    when asked for (most listeners never look at a live frame's angles).
+    """
+
+    __slots__ = ("_angles", "_rows", "arrived", "frames", "segments")
+
+    def __init__(
+        self,
+        angles: AnglesChunk | None,
+        segments: list[SegmentMessage] | None = None,
+        arrived: float = 0.0,
+        frames: Any = None,
+        *,
+        rows: tuple[FloatArray, FloatArray, FloatArray, int] | None = None,
+    ) -> None:
+        self._angles = angles
+        self._rows = rows
+        self.segments: list[SegmentMessage] = [] if segments is None else segments
+        self.arrived = arrived
+        self.frames = frames
+
+    @property
+    def angles(self) -> AnglesChunk | None:
+        if self._angles is None and self._rows is not None:
+            t, raw, filtered, j = self._rows
+            self._angles = AnglesChunk(t[j : j + 1], raw[j : j + 1], filtered[j : j + 1])
+            self._rows = None
+        return self._angles
 
 
 class Listener:
@@ -120,6 +144,13 @@ class Listener:
 
     async def stop(self) -> None:
         return None
+
+    def wants(self, event: str) -> bool:
+        """Whether this listener takes ``event`` (``"samples"``, ``"frames"``,
+        ``"angles"``): by default whether its class overrides ``on_<event>``. The pipeline
+        asks once, at start."""
+        name = f"on_{event}"
+        return getattr(type(self), name) is not getattr(Listener, name)
 
 
 def model_card(model: PrimitiveModel) -> dict[str, Any]:
@@ -261,13 +292,16 @@ class TrackerPipeline:
         self._rate = (self._rate_n, rate)
         return rate
 
-    def _downstream(self, t: FloatArray, raw: FloatArray, arrived: float) -> StepOutput:
-        if t.shape[0] == 0:
-            return StepOutput(None, [], arrived)
+    def _note_rate(self, t: FloatArray) -> None:
         if self._rate_n <= RATE_FRAMES:
             k = min(t.shape[0], RATE_FRAMES + 1 - self._rate_n)
             self._rate_t[self._rate_n : self._rate_n + k] = t[:k]
             self._rate_n += k
+
+    def _downstream(self, t: FloatArray, raw: FloatArray, arrived: float) -> StepOutput:
+        if t.shape[0] == 0:
+            return StepOutput(None, [], arrived)
+        self._note_rate(t)
         filtered = self.filter.process(raw)
         closed = self.seg.push(t, filtered)
         return StepOutput(AnglesChunk(t, raw, filtered), self._classify(closed), arrived)
@@ -347,52 +381,165 @@ def push_many(
 ) -> list[StepOutput | StreamprimError]:
     """Run one chunk per pipeline (tracker) through every stage, the trackers together.
 
-    The inverse kinematics of all of them is one vectorised call
-    (:func:`~streamprim.stages.ik.process_many`): what costs a live tracker most per frame is
-    shared by every tracker of the process. Each pipeline's result equals its own
-    :meth:`TrackerPipeline.push`; an error in one (a bad chunk) is returned in its place and
-    leaves the others alone.
+    The trackers whose chunk is one frame (the live case) go through the inverse
+    kinematics, the filter and SEG-2 together, one compiled call per stage
+    (:func:`~streamprim.stages.ik.solve_rows`, :func:`~streamprim.stages.filter.process_rows`,
+    :func:`~streamprim.stages.seg2.push_rows`; the last two for the trackers whose stages
+    share a bank, as a :class:`~streamprim.service.batching.StepBatcher`'s do); the others'
+    inverse kinematics is one vectorised call (:func:`~streamprim.stages.ik.process_many`).
+    What costs a live tracker per frame is thus shared by every tracker of the process.
+    Each pipeline's result equals its own :meth:`TrackerPipeline.push`, bit for bit; an
+    error in one (a bad chunk) is returned in its place and leaves the others alone.
     """
-    from streamprim.stages.ik import process_many
+    from streamprim.stages.ik import process_many, solve_rows
 
-    out: list[StepOutput | StreamprimError] = []
-    assembled: list[Any] = []
-    for pipe, chunk in zip(pipes, chunks, strict=True):
-        try:
-            assembled.append(pipe._assemble(chunk))
-        except StreamprimError as exc:
-            assembled.append(exc)
-    live = [i for i, a in enumerate(assembled) if not isinstance(a, StreamprimError)]
-    ik_out = process_many([pipes[i].ik for i in live], [assembled[i].frames for i in live])
-    by_pipe = dict(zip(live, ik_out, strict=True))
+    m = len(pipes)
+    out: list[StepOutput | StreamprimError | None] = [None] * m
+    assembled: list[Any] = [None] * m
+    single: list[int] = []  # one complete frame from a calibrated IK: the live case
+    rest: list[int] = []
     for i, (pipe, chunk) in enumerate(zip(pipes, chunks, strict=True)):
-        a = assembled[i]
-        if isinstance(a, StreamprimError):
-            out.append(a)
+        try:
+            a = assembled[i] = pipe._assemble(chunk)
+        except StreamprimError as exc:
+            out[i] = exc
             continue
-        res = by_pipe[i]
+        if a.frames.t.shape[0] == 1 and pipe.ik.calibrated and not pipe.seg.flushed:
+            single.append(i)
+        else:
+            rest.append(i)
+    one: list[int] = []  # trackers with exactly one new frame of angles
+    one_t: list[FloatArray] = []
+    one_raw: list[FloatArray] = []
+    if single:
+        solved = solve_rows([pipes[i].ik for i in single], [assembled[i].frames for i in single])
+        if solved is None:
+            rest = sorted(rest + single)
+        else:
+            one, one_t, one_raw = single, [solved[0]], [solved[1]]
+    ik_out = process_many([pipes[i].ik for i in rest], [assembled[i].frames for i in rest])
+    for i, res in zip(rest, ik_out, strict=True):
+        pipe = pipes[i]
         if isinstance(res, KinematicsError):
             pipe._ik_failed(res)
             t, raw = np.zeros(0), np.zeros((0, 4))
         else:
             t, raw = pipe._ik_result(res)
-        try:
-            step = pipe._downstream(t, raw, chunk.arrived)
-        except StreamprimError as exc:
-            out.append(exc)
+        if t.shape[0] == 1 and not pipe.seg.flushed:
+            one.append(i)
+            one_t.append(t)
+            one_raw.append(raw)
             continue
-        out.append(StepOutput(step.angles, step.segments, step.arrived, a.frames))
-    return out
+        try:
+            step = pipe._downstream(t, raw, chunks[i].arrived)
+        except StreamprimError as exc:
+            out[i] = exc
+            continue
+        out[i] = StepOutput(step.angles, step.segments, step.arrived, assembled[i].frames)
+    if one:
+        _downstream_rows(
+            pipes, chunks, assembled, one, np.concatenate(one_t), np.concatenate(one_raw), out
+        )
+    done: list[StepOutput | StreamprimError] = []
+    for o in out:
+        assert o is not None  # every tracker has its result or its error
+        done.append(o)
+    return done
+
+
+def _downstream_rows(
+    pipes: Sequence[TrackerPipeline],
+    chunks: Sequence[StationChunk],
+    assembled: list[Any],
+    idx: list[int],
+    t: FloatArray,
+    raw: FloatArray,
+    out: list[StepOutput | StreamprimError | None],
+) -> None:
+    """The filter and SEG-2 for trackers ``idx`` with one frame of angles each (``t``
+    ``(b,)``, ``raw`` ``(b, 4)``), together; results into ``out``."""
+    from streamprim.stages.filter import process_rows
+    from streamprim.stages.seg2 import push_rows
+
+    def alone(j: int, i: int) -> None:
+        # a frame that is not finite fails on its own tracker's stages, with their error
+        try:
+            step = pipes[i]._downstream(t[j : j + 1], raw[j : j + 1], chunks[i].arrived)
+        except StreamprimError as exc:
+            out[i] = exc
+        else:
+            out[i] = StepOutput(step.angles, step.segments, step.arrived, assembled[i].frames)
+
+    finite = np.isfinite(raw).all(axis=1) & np.isfinite(t)
+    if not finite.all():
+        for j in np.flatnonzero(~finite).tolist():
+            alone(j, idx[j])
+        keep = np.flatnonzero(finite).tolist()
+        if not keep:
+            return
+        idx, t, raw = [idx[j] for j in keep], t[keep], raw[keep]
+    raw = np.ascontiguousarray(raw)
+    filters = [pipes[i].filter for i in idx]
+    filtered = process_rows(filters, raw)
+    bad = np.flatnonzero(~np.isfinite(filtered).all(axis=1)).tolist()
+    if bad:  # pragma: no cover - a stable filter of finite angles stays finite
+        for j in bad:  # SEG-2 names the sample, as each tracker's own push would
+            try:
+                pipes[idx[j]]._note_rate(t[j : j + 1])
+                pipes[idx[j]].seg.push(t[j : j + 1], filtered[j : j + 1])
+            except StreamprimError as exc:
+                out[idx[j]] = exc
+        keep = [j for j in range(len(idx)) if j not in set(bad)]
+        if not keep:
+            return
+        idx, t, raw, filtered = [idx[j] for j in keep], t[keep], raw[keep], filtered[keep]
+    closed = push_rows([pipes[i].seg for i in idx], t, filtered)
+    for j, i in enumerate(idx):
+        pipe = pipes[i]
+        if pipe._rate_n <= RATE_FRAMES:
+            pipe._note_rate(t[j : j + 1])
+        segs = closed[j]
+        out[i] = StepOutput(
+            None,
+            pipe._classify(segs) if segs else [],
+            chunks[i].arrived,
+            assembled[i].frames,
+            rows=(t, raw, filtered, j),
+        )
 
 
 def dispatch(step: StepOutput, listeners: Sequence[Listener]) -> None:
-    for lst in listeners:
-        if step.frames is not None and len(step.frames):
-            lst.on_frames(step.frames)
-        if step.angles is not None:
-            lst.on_angles(step.angles)
-        for msg in step.segments:
-            lst.on_segment(msg)
+    """Hand ``step`` to each listener (in order: frames, angles, segments)."""
+    Fanout(listeners)(step)
+
+
+class Fanout:
+    """Hands a tracker's steps to its listeners, each only what it takes
+    (:meth:`Listener.wants`), decided once: a live tracker makes a step per frame, and most
+    listeners take its segments only."""
+
+    def __init__(self, listeners: Sequence[Listener]) -> None:
+        self.listeners = list(listeners)
+        self._plan = [(lst, lst.wants("frames"), lst.wants("angles")) for lst in listeners]
+        self._segments_only = not any(f or a for _, f, a in self._plan)
+
+    def __call__(self, step: StepOutput) -> None:
+        if self._segments_only:
+            if step.segments:
+                for lst in self.listeners:
+                    for msg in step.segments:
+                        lst.on_segment(msg)
+            return
+        # listener by listener, in the order frames, angles, segments
+        for lst, frames, angles in self._plan:
+            if frames and step.frames is not None and len(step.frames):
+                lst.on_frames(step.frames)
+            if angles:
+                a = step.angles
+                if a is not None:
+                    lst.on_angles(a)
+            for msg in step.segments:
+                lst.on_segment(msg)
 
 
 async def run_tracker(
@@ -401,13 +548,15 @@ async def run_tracker(
     listeners: Sequence[Listener],
     stop: asyncio.Event | None = None,
     batcher: Any = None,
+    on_started: Callable[[], None] | None = None,
 ) -> Counters:
     """Feed ``source`` through ``pipeline`` to ``listeners`` until the source ends or
     ``stop`` is set; then finish the segment in progress and stop the listeners.
 
     ``batcher`` (a :class:`~streamprim.service.batching.StepBatcher` shared by the trackers
     of the process): hand each chunk to it instead of running it here, so that all trackers'
-    chunks of a loop turn run together.
+    chunks of a loop turn run together; the batch delivers the results to the listeners.
+    ``on_started``: called once the listeners have started, before the first chunk.
 
     A :class:`StreamprimError` from the source (e.g. a bad recording line) ends the stream
     after everything before it has been delivered, and is re-raised.
@@ -422,35 +571,40 @@ async def run_tracker(
         for lst in listeners:
             await lst.start(info)
             started.append(lst)
+        if on_started is not None:
+            on_started()
+
+        deliver = Fanout(started)
+        sampled = [lst for lst in started if lst.wants("samples")]
 
         async def stream() -> None:
             # one task for the whole stream (not one per chunk): a stop cancels it where it
             # waits for the source; the processing of a chunk is never cut in the middle
             async for chunk in source.chunks():
-                for lst in started:
+                for lst in sampled:
                     lst.on_samples(chunk)
-                    if chunk.faults:
+                if chunk.faults:
+                    for lst in started:
                         lst.on_fault(f"{chunk.faults} serial faults")
-                if batcher is None:
-                    step = pipeline.push(chunk)
+                if batcher is not None:
+                    # the batch delivers the result; a chunk still waiting (a source that
+                    # never waits) is run first, so that this tracker has one at most
+                    if batcher.holds(pipeline):
+                        await batcher.ready(pipeline)
+                    batcher.submit(pipeline, chunk, deliver)
                 else:
-                    fut = batcher.submit(pipeline, chunk)
-                    try:
-                        step = await asyncio.shield(fut)
-                    except asyncio.CancelledError:
-                        # stopped while the batch runs: the chunk was received, deliver it
-                        await asyncio.wait([fut])
-                        if not fut.cancelled() and fut.exception() is None:
-                            dispatch(fut.result(), started)
-                        raise
-                dispatch(step, started)
-                if step.segments:
-                    # let the publisher put the segment on the wire before the next chunk
-                    # is processed (it needs a few loop turns: wake, publish, socket write)
-                    for _ in range(SEND_TURNS):
-                        await asyncio.sleep(0)
+                    step = pipeline.push(chunk)
+                    deliver(step)
+                    if step.segments:
+                        # let the publisher put the segment on the wire before the next
+                        # chunk is processed (it needs a few loop turns: wake, publish,
+                        # socket write)
+                        for _ in range(SEND_TURNS):
+                            await asyncio.sleep(0)
                 if stop.is_set():
-                    return
+                    break
+            if batcher is not None:
+                await batcher.ready(pipeline)  # the last chunk delivered, or its error
 
         reader = asyncio.ensure_future(stream())
         stopper = asyncio.ensure_future(stop.wait())
@@ -467,6 +621,13 @@ async def run_tracker(
     except StreamprimError as exc:
         error = exc
     finally:
+        if batcher is not None:
+            # stopped while its last chunk waits in the batch: it was received, deliver it
+            # (and raise what it raised)
+            try:
+                await batcher.ready(pipeline)
+            except Exception as exc:
+                error = error or exc
         # finish the segment in progress: it is real data even if the stream was cut
         try:
             dispatch(pipeline.finish(), started)
