@@ -14,6 +14,7 @@ received and validated the segment, through a real Mosquitto on loopback.
 
 from __future__ import annotations
 
+import array
 import asyncio
 import contextlib
 import gc
@@ -693,7 +694,11 @@ def capacity(
         rss0 = _rss_kib()
         arrived: dict[tuple[str, int], float] = {}
         closed_at: dict[tuple[str, int], float] = {}
-        lateness: list[tuple[float, float]] = []
+        # each frame's due time and lateness, in flat float arrays: a tuple per frame (6,000
+        # a second at 200 trackers) would be the process's main source of garbage-collector
+        # work, and the collections it set off would stall the trackers being measured
+        late_due = array.array("d")
+        late_by = array.array("d")
         starts: list[float] = []
         ends: list[float] = []  # when each tracker's last frame is due
         peak_rss = [0]
@@ -719,7 +724,8 @@ def capacity(
                             await asyncio.sleep(due - now)
                         else:
                             await ticker.until(due)
-                    lateness.append((due, time.perf_counter() - due))
+                    late_due.append(due)
+                    late_by.append(time.perf_counter() - due)
                     if a == 4 * 450:  # 15 s in: every tracker calibrated and streaming
                         peak_rss[0] = max(peak_rss[0], _rss_kib())
                     yield StationChunk(
@@ -824,7 +830,7 @@ def capacity(
     shutdown = [
         (sub.received[k] - t) * 1e3 for k, t in arrived.items() if k in sub.received and t > until
     ]
-    warm = [x for due, x in lateness if steady_due(due)]
+    warm = [x for due, x in zip(late_due, late_by, strict=True) if steady_due(due)]
     late = sum(1 for x in warm if x > 1 / 30) / max(1, len(warm))
     startup = [
         (sub.received[k] - t) * 1e3 for k, t in arrived.items() if k in sub.received and t <= cut

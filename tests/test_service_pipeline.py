@@ -443,3 +443,76 @@ def test_a_bad_chunk_ends_its_own_tracker_and_the_batch_goes_on() -> None:
         ]
     # frames 0..149 went through; the 150th ended the stream
     assert jobs[1].pipeline.counters.frames == 150 < jobs[0].pipeline.counters.frames
+
+
+def test_push_many_gives_each_tracker_what_its_own_push_gives_bit_for_bit() -> None:
+    """The trackers of a batch, fed as live trackers are (one frame per chunk, a saved
+    calibration) and as they are not (frames split across chunks, calibrating from the
+    stream, a frame that is not finite): every step's angles, frames and segments are
+    exactly those of the same tracker pushed alone."""
+    import numpy as np
+
+    from streamprim.service.batching import StepBatcher
+    from streamprim.service.pipeline import push_many
+    from streamprim.stages.ik import recording_ik
+
+    model = PrimitiveModel.load(model_path())
+    recs = [read_recording(p) for p in corpus_paths()]
+    calib = recording_ik(recs[0])[1]
+    kinds = ["live", "live", "split", "self-calibrating", "live-with-nan"]
+    srcs = [recs[i % len(recs)] for i in range(len(kinds))]
+
+    def make(k: str) -> TrackerPipeline:
+        pipe = TrackerPipeline(
+            f"t-{k}", model, calibration=None if k == "self-calibrating" else calib
+        )
+        pipe._wall = lambda: 0.0  # detected_at: the same in both runs
+        return pipe
+
+    alone = [make(k) for k in kinds]
+    batched = [make(k) for k in kinds]
+    bank = StepBatcher()
+    for p in batched:
+        bank._bank(p)  # as a batcher does on a tracker's first chunk
+
+    def chunks(k: str, rec: object) -> list[StationChunk]:
+        r = rec
+        step = 2 if k == "split" else 4
+        out = []
+        for a in range(0, len(r), step):  # type: ignore[arg-type]
+            xyz = r.xyz[a : a + step].copy()  # type: ignore[attr-defined]
+            if k == "live-with-nan" and a == 4 * 120:
+                xyz[1, 0] = np.nan
+            out.append(StationChunk(r.t[a : a + step], r.station[a : a + step], xyz, arrived=0.0))  # type: ignore[attr-defined]
+        return out
+
+    feeds = [chunks(k, r) for k, r in zip(kinds, srcs, strict=True)]
+    n = min(len(f) for f in feeds)
+    segments = 0
+    for s in range(n):
+        got = push_many(batched, [f[s] for f in feeds])
+        for j, pipe in enumerate(alone):
+            try:
+                want: object = pipe.push(feeds[j][s])
+            except Exception as exc:
+                want = exc
+            g = got[j]
+            if isinstance(want, Exception):
+                assert type(g) is type(want), (kinds[j], s)
+                assert str(g) == str(want)
+                continue
+            assert not isinstance(g, Exception), (kinds[j], s, g)
+            for field in ("t", "raw", "filtered"):
+                wa = None if want.angles is None else getattr(want.angles, field).tobytes()
+                ga = None if g.angles is None else getattr(g.angles, field).tobytes()
+                assert ga == wa, (kinds[j], s, field)
+            wf, gf = want.frames, g.frames
+            assert (wf is None or len(wf) == 0) == (gf is None or len(gf) == 0)
+            if wf is not None and len(wf):
+                for field in ("t", "positions", "station_t"):
+                    assert getattr(gf, field).tobytes() == getattr(wf, field).tobytes()
+            assert [m.to_dict() for m in g.segments] == [m.to_dict() for m in want.segments]
+            segments += len(want.segments)
+    assert segments > 5
+    for k, a, b in zip(kinds, alone, batched, strict=True):
+        assert a.counters == b.counters, k

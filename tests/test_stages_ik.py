@@ -244,7 +244,7 @@ def test_the_live_case_of_many_stages_solves_together_as_each_stage_alone() -> N
     # the live service solves one frame of every tracker in one call: each row must be
     # the stage's own process() of that frame, bit for bit, with its state (alignment,
     # shoulder filter, singular-pose hold) advanced the same way, over a whole stream
-    from streamprim.stages.ik import solve_rows
+    from streamprim.stages.ik import can_solve_rows, solve_rows
 
     recs = [fastrak_recording(6.0, seed=s)[0] for s in (3, 4, 5)]
     calibs = []
@@ -261,16 +261,21 @@ def test_the_live_case_of_many_stages_solves_together_as_each_stage_alone() -> N
     for i in range(n):
         one = [frames_slice(f, i, i + 1) for f in frames]
         want = [stage.process(fr) for stage, fr in zip(alone, one, strict=True)]
-        got = solve_rows(together, one)
-        if got is None:  # the first frame of a stream: each on its own, as process_many does
+        if all(can_solve_rows(stage) for stage in together):
+            st_t = np.concatenate([fr.station_t for fr in one])
+            got_a = solve_rows(
+                together, st_t[:, 0].copy(), np.concatenate([fr.positions for fr in one]), st_t
+            )
+            assert got_a is not None
+            got = (st_t[:, 0], got_a)
+            rows += 1
+        else:  # the first frame of a stream: each on its own, as push_many does
             assert i == 0
             got_rows = [stage.process(fr) for stage, fr in zip(together, one, strict=True)]
             got = (
                 np.concatenate([g[0] for g in got_rows]),
                 np.concatenate([g[1] for g in got_rows]),
             )
-        else:
-            rows += 1
         assert got[0].tobytes() == np.concatenate([w[0] for w in want]).tobytes()
         assert got[1].tobytes() == np.concatenate([w[1] for w in want]).tobytes()
     assert rows == n - 1
@@ -295,7 +300,9 @@ def test_the_live_case_leaves_a_bad_frame_to_the_stage_that_names_it() -> None:
     bad = Frames(t=bad.t, positions=bad.positions.copy(), station_t=bad.station_t)
     bad.positions[0, 2, 1] = np.nan
     before = [s._prev_pos.copy() for s in stages if s._prev_pos is not None]
-    assert solve_rows(stages, [frames_slice(f, 1, 2), bad]) is None  # nothing changed
+    st_t = np.concatenate([f.station_t[1:2], bad.station_t])
+    pos = np.concatenate([f.positions[1:2], bad.positions])
+    assert solve_rows(stages, st_t[:, 0].copy(), pos, st_t) is None  # nothing changed
     assert [s._prev_pos.tobytes() for s in stages if s._prev_pos is not None] == [
         b.tobytes() for b in before
     ]

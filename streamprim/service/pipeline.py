@@ -89,7 +89,7 @@ class StepOutput:
     when asked for (most listeners never look at a live frame's angles).
     """
 
-    __slots__ = ("_angles", "_rows", "arrived", "frames", "segments")
+    __slots__ = ("_angles", "_frame_rows", "_frames", "_rows", "arrived", "segments")
 
     def __init__(
         self,
@@ -99,12 +99,26 @@ class StepOutput:
         frames: Any = None,
         *,
         rows: tuple[FloatArray, FloatArray, FloatArray, int] | None = None,
+        frame_rows: tuple[FloatArray, FloatArray, int] | None = None,
     ) -> None:
         self._angles = angles
         self._rows = rows
+        self._frames = frames
+        self._frame_rows = frame_rows
         self.segments: list[SegmentMessage] = [] if segments is None else segments
         self.arrived = arrived
-        self.frames = frames
+
+    @property
+    def frames(self) -> Any:
+        """The complete frames assembled from the chunk (``frame_rows``: ``(station_t
+        (b, s), positions (b, s, 3), j)``, row j of a batch's, made when asked for)."""
+        if self._frames is None and self._frame_rows is not None:
+            st, pos, j = self._frame_rows
+            self._frames = Frames(
+                t=st[j, :1].copy(), positions=pos[j : j + 1], station_t=st[j : j + 1]
+            )
+            self._frame_rows = None
+        return self._frames
 
     @property
     def angles(self) -> AnglesChunk | None:
@@ -381,44 +395,44 @@ def push_many(
 ) -> list[StepOutput | StreamprimError]:
     """Run one chunk per pipeline (tracker) through every stage, the trackers together.
 
-    The trackers whose chunk is one frame (the live case) go through the inverse
-    kinematics, the filter and SEG-2 together, one compiled call per stage
-    (:func:`~streamprim.stages.ik.solve_rows`, :func:`~streamprim.stages.filter.process_rows`,
+    The trackers whose chunk is one whole frame for a calibrated IK (the live case) go
+    through every stage together, one compiled call per stage
+    (:func:`~streamprim.stages.frames.take_whole_frames`,
+    :func:`~streamprim.stages.ik.solve_rows`, :func:`~streamprim.stages.filter.process_rows`,
     :func:`~streamprim.stages.seg2.push_rows`; the last two for the trackers whose stages
-    share a bank, as a :class:`~streamprim.service.batching.StepBatcher`'s do); the others'
-    inverse kinematics is one vectorised call (:func:`~streamprim.stages.ik.process_many`).
-    What costs a live tracker per frame is thus shared by every tracker of the process.
-    Each pipeline's result equals its own :meth:`TrackerPipeline.push`, bit for bit; an
-    error in one (a bad chunk) is returned in its place and leaves the others alone.
+    share a bank, as a :class:`~streamprim.service.batching.StepBatcher`'s do); the others
+    are assembled tracker by tracker and their inverse kinematics is one vectorised call
+    (:func:`~streamprim.stages.ik.process_many`). What costs a live tracker per frame is
+    thus shared by every tracker of the process. Each pipeline's result equals its own
+    :meth:`TrackerPipeline.push`, bit for bit; an error in one (a bad chunk) is returned in
+    its place and leaves the others alone.
     """
-    from streamprim.stages.ik import process_many, solve_rows
+    from streamprim.stages.ik import process_many
 
     m = len(pipes)
     out: list[StepOutput | StreamprimError | None] = [None] * m
-    assembled: list[Any] = [None] * m
-    single: list[int] = []  # one complete frame from a calibrated IK: the live case
-    rest: list[int] = []
-    for i, (pipe, chunk) in enumerate(zip(pipes, chunks, strict=True)):
-        try:
-            a = assembled[i] = pipe._assemble(chunk)
-        except StreamprimError as exc:
-            out[i] = exc
-            continue
-        if a.frames.t.shape[0] == 1 and pipe.ik.calibrated and not pipe.seg.flushed:
-            single.append(i)
-        else:
-            rest.append(i)
+    frames: list[Any] = [None] * m  # each tracker's Frames, or None for a live row
     one: list[int] = []  # trackers with exactly one new frame of angles
     one_t: list[FloatArray] = []
     one_raw: list[FloatArray] = []
-    if single:
-        solved = solve_rows([pipes[i].ik for i in single], [assembled[i].frames for i in single])
-        if solved is None:
-            rest = sorted(rest + single)
-        else:
-            one, one_t, one_raw = single, [solved[0]], [solved[1]]
-    ik_out = process_many([pipes[i].ik for i in rest], [assembled[i].frames for i in rest])
-    for i, res in zip(rest, ik_out, strict=True):
+    rows: tuple[FloatArray, FloatArray] | None = None
+    rest = _live_rows(pipes, chunks, frames)
+    if rest[1] is not None:
+        one, (t, raw), rows = rest[1]
+        one_t, one_raw = [t], [raw]
+    slow = rest[0]
+    for i in slow:
+        if frames[i] is not None:
+            continue  # a live row assembled already, back for the tracker-by-tracker IK
+        try:
+            assembled = pipes[i]._assemble(chunks[i])
+        except StreamprimError as exc:
+            out[i] = exc
+            continue
+        frames[i] = assembled.frames
+    slow = [i for i in slow if out[i] is None]
+    ik_out = process_many([pipes[i].ik for i in slow], [frames[i] for i in slow])
+    for i, res in zip(slow, ik_out, strict=True):
         pipe = pipes[i]
         if isinstance(res, KinematicsError):
             pipe._ik_failed(res)
@@ -435,10 +449,17 @@ def push_many(
         except StreamprimError as exc:
             out[i] = exc
             continue
-        out[i] = StepOutput(step.angles, step.segments, step.arrived, assembled[i].frames)
+        out[i] = StepOutput(step.angles, step.segments, step.arrived, frames[i])
     if one:
         _downstream_rows(
-            pipes, chunks, assembled, one, np.concatenate(one_t), np.concatenate(one_raw), out
+            pipes,
+            chunks,
+            frames,
+            one,
+            np.concatenate(one_t),
+            np.concatenate(one_raw),
+            out,
+            rows,
         )
     done: list[StepOutput | StreamprimError] = []
     for o in out:
@@ -447,17 +468,89 @@ def push_many(
     return done
 
 
+def _live_rows(
+    pipes: Sequence[TrackerPipeline], chunks: Sequence[StationChunk], frames: list[Any]
+) -> tuple[
+    list[int],
+    tuple[list[int], tuple[FloatArray, FloatArray], tuple[FloatArray, FloatArray]] | None,
+]:
+    """Assemble and solve the live rows of a batch together: the trackers whose chunk is
+    four plain station samples, for a calibrated IK. Returns the trackers left for the
+    tracker-by-tracker path, and for the live ones their indices, ``(t (b,), angles
+    (b, 4))`` and ``(station_t (b, 4), positions (b, 4, 3))``. A live row whose frame
+    cannot be solved together (not finite) gets its Frames in ``frames`` and goes back to
+    the tracker-by-tracker IK, already assembled."""
+    from streamprim.stages.frames import take_whole_frames
+    from streamprim.stages.ik import can_solve_rows, solve_rows
+
+    cand: list[int] = []
+    slow: list[int] = []
+    for i, (pipe, c) in enumerate(zip(pipes, chunks, strict=True)):
+        t, st, xyz = c.t, c.station, c.xyz
+        if (
+            t.shape == (4,)
+            and st.shape == (4,)
+            and xyz.shape == (4, 3)
+            and c.orientation is None
+            and t.dtype.kind == "f"
+            and xyz.dtype.kind == "f"
+            and st.dtype.kind in "iu"
+            and can_solve_rows(pipe.ik)
+            and not pipe.seg.flushed
+        ):
+            cand.append(i)
+        else:
+            slow.append(i)
+    if not cand:
+        return slow, None
+    station = np.concatenate([chunks[i].station for i in cand]).reshape(-1, 4)
+    taken = take_whole_frames([pipes[i].frames for i in cand], station)
+    live: list[int] = []
+    for j, i in enumerate(cand):
+        if not taken[j]:
+            slow.append(i)
+            continue
+        c, k = chunks[i], pipes[i].counters
+        k.samples += 4
+        k.serial_faults += c.faults
+        k.frames += 1
+        live.append(i)
+    if not live:
+        return sorted(slow), None
+    st_t = np.concatenate([chunks[i].t for i in live]).astype(np.float64).reshape(-1, 4)
+    pos = np.concatenate([chunks[i].xyz for i in live]).astype(np.float64).reshape(-1, 4, 3)
+    t = st_t[:, 0].copy()
+    angles = solve_rows([pipes[i].ik for i in live], t, pos, st_t)
+    if angles is None:  # a frame that is not finite: the IK tracker by tracker names it
+        for j, i in enumerate(live):
+            frames[i] = Frames(t=t[j : j + 1], positions=pos[j : j + 1], station_t=st_t[j : j + 1])
+        return sorted(slow + live), None
+    return sorted(slow), (live, (t, angles), (st_t, pos))
+
+
 def _downstream_rows(
     pipes: Sequence[TrackerPipeline],
     chunks: Sequence[StationChunk],
-    assembled: list[Any],
+    frames: list[Any],
     idx: list[int],
     t: FloatArray,
     raw: FloatArray,
     out: list[StepOutput | StreamprimError | None],
+    rows: tuple[FloatArray, FloatArray] | None = None,
 ) -> None:
     """The filter and SEG-2 for trackers ``idx`` with one frame of angles each (``t``
-    ``(b,)``, ``raw`` ``(b, 4)``), together; results into ``out``."""
+    ``(b,)``, ``raw`` ``(b, 4)``), together; results into ``out``. ``frames[i]``: tracker
+    i's Frames, or None for the first ``len(rows[0])`` of ``idx``, whose frames are the rows
+    of ``rows`` (``(station_t, positions)``)."""
+    n_rows = 0 if rows is None else rows[0].shape[0]
+    frame_of = {i: (j if j < n_rows else None) for j, i in enumerate(idx)}
+
+    def step_frames(i: int) -> dict[str, Any]:
+        j = frame_of[i]
+        if j is None or rows is None:
+            return {"frames": frames[i]}
+        return {"frame_rows": (rows[0], rows[1], j)}
+
     from streamprim.stages.filter import process_rows
     from streamprim.stages.seg2 import push_rows
 
@@ -468,7 +561,7 @@ def _downstream_rows(
         except StreamprimError as exc:
             out[i] = exc
         else:
-            out[i] = StepOutput(step.angles, step.segments, step.arrived, assembled[i].frames)
+            out[i] = StepOutput(step.angles, step.segments, step.arrived, **step_frames(i))
 
     finite = np.isfinite(raw).all(axis=1) & np.isfinite(t)
     if not finite.all():
@@ -503,8 +596,8 @@ def _downstream_rows(
             None,
             pipe._classify(segs) if segs else [],
             chunks[i].arrived,
-            assembled[i].frames,
             rows=(t, raw, filtered, j),
+            **step_frames(i),
         )
 
 

@@ -14,6 +14,7 @@ the samples are pushed whole, in chunks, or one at a time; :meth:`Recording.fram
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -367,4 +368,25 @@ class FrameAssembler:
         return IncompleteFrame(t=float(t), stations=have, missing=missing)
 
 
-__all__ = ["AssembledFrames", "FrameAssembler", "IncompleteFrame"]
+def take_whole_frames(
+    assemblers: Sequence[FrameAssembler], station: NDArray[np.generic]
+) -> NDArray[np.bool_]:
+    """The live case for several assemblers at once, one chunk each: ``station`` ``(b, s)``.
+
+    Row j is taken (True) when it is exactly one whole frame, stations 1..s in order, for
+    an assembler with nothing in progress and no orientation: then that chunk *is* the
+    frame (what ``push`` would return for it) and the assembler counts it. Other rows are
+    left alone (False), for ``push``.
+    """
+    s = station.shape[1]
+    ok: NDArray[np.bool_] = np.asarray((station == np.arange(1, s + 1)).all(axis=1))
+    for j in np.flatnonzero(ok).tolist():
+        a = assemblers[j]
+        if a.stations != s or a._k or a._pt:
+            ok[j] = False
+        else:
+            a.frames_out += 1
+    return ok
+
+
+__all__ = ["AssembledFrames", "FrameAssembler", "IncompleteFrame", "take_whole_frames"]

@@ -392,44 +392,45 @@ def process_many(
     return out
 
 
-def solve_rows(
-    stages: Sequence[OnlineIK], frames: Sequence[Frames]
-) -> tuple[FloatArray, FloatArray] | None:
-    """The live case of :func:`process_many`, together: every stage calibrated, aligning
-    its stations and past its first frame, each with one finite frame of 4 stations.
+def can_solve_rows(stage: OnlineIK) -> bool:
+    """Whether ``stage`` takes the live case of :func:`solve_rows`: calibrated, aligning its
+    stations, past its first frame."""
+    return (
+        stage._solver is not None
+        and stage.align_stations
+        and stage._prev_pos is not None
+        and stage._prev_st is not None
+    )
 
-    Returns ``(t (b,), angles (b, 4))``: row j is what ``stages[j].process(frames[j])``
-    gives, bit for bit, with the stages' state advanced the same way; or None, having
-    changed nothing, where the case does not apply (then :func:`process_many`).
+
+def solve_rows(
+    stages: Sequence[OnlineIK], t: FloatArray, pos: FloatArray, station_t: FloatArray
+) -> FloatArray | None:
+    """The live case of :func:`process_many`, together: one frame for each stage (each
+    :func:`can_solve_rows`), ``t`` ``(b,)`` s, ``pos`` ``(b, 4, 3)`` cm, ``station_t``
+    ``(b, 4)`` s, float64, C-contiguous.
+
+    Returns the angles ``(b, 4)``: row j is what ``stages[j].process`` gives for that frame,
+    bit for bit, with the stages' state advanced the same way; or None, having changed
+    nothing, where a frame is not finite or the compiled solve is not available (then
+    :func:`process_many`, which names the bad frame, tracker by tracker).
     """
     from streamprim.kinematics.inverse import solve_rows as solve
 
-    for stage, fr in zip(stages, frames, strict=True):
-        if (
-            stage._solver is None
-            or not stage.align_stations
-            or stage._prev_pos is None
-            or stage._prev_st is None
-            or fr.t.shape[0] != 1
-            or fr.positions.shape[1] != STATIONS
-        ):
-            return None
-    t = np.concatenate([fr.t for fr in frames]).astype(np.float64, copy=False)
-    pos = np.concatenate([fr.positions for fr in frames]).astype(np.float64, copy=False)
     if not (np.isfinite(pos).all() and np.isfinite(t).all()):
-        return None  # process_many names the bad frame, tracker by tracker
-    st = np.concatenate([fr.station_t for fr in frames]).astype(np.float64, copy=False)
+        return None
+    solvers = [stage._solver for stage in stages]
     prev_pos = np.stack([stage._prev_pos for stage in stages])  # type: ignore[misc]
     prev_st = np.stack([stage._prev_st for stage in stages])  # type: ignore[misc]
     aligned = np.empty_like(pos)
-    _align_rows(t, pos, st, prev_pos, prev_st, MAX_ALIGN_GAP_S, aligned)
-    angles = solve([stage._solver for stage in stages if stage._solver is not None], aligned, t)
+    _align_rows(t, pos, station_t, prev_pos, prev_st, MAX_ALIGN_GAP_S, aligned)
+    angles = solve([sv for sv in solvers if sv is not None], aligned, t)
     if angles is None:
         return None
     for j, stage in enumerate(stages):
         stage._prev_pos = pos[j]
-        stage._prev_st = st[j]
-    return t, angles
+        stage._prev_st = station_t[j]
+    return angles
 
 
 def recording_angles(
@@ -465,6 +466,7 @@ __all__ = [
     "DEFAULT_CALIBRATION_S",
     "IKChunk",
     "OnlineIK",
+    "can_solve_rows",
     "process_many",
     "recording_angles",
     "recording_ik",
