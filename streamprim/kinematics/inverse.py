@@ -1367,10 +1367,11 @@ def solve_rows(solvers: Sequence[IKSolver], p: FloatArray, t: FloatArray) -> Flo
     if kern is None:
         return None
     b = len(solvers)
-    rows = np.stack([sv._row for sv in solvers])
+    # concatenate + reshape: np.stack costs a Python-level call per solver
+    rows = np.concatenate([sv._row for sv in solvers]).reshape(b, -1)
     q = np.concatenate([sv._q for sv in solvers])
     tracked = np.concatenate([sv._tracked for sv in solvers])
-    state = np.stack([sv.state_ for sv in solvers])
+    state = np.concatenate([sv.state_ for sv in solvers]).reshape(b, -1)
     rm = np.empty((b, 9))
     er = np.empty(b)
     angles = np.empty((b, 4))

@@ -420,8 +420,10 @@ def solve_rows(
     if not (np.isfinite(pos).all() and np.isfinite(t).all()):
         return None
     solvers = [stage._solver for stage in stages]
-    prev_pos = np.stack([stage._prev_pos for stage in stages])  # type: ignore[misc]
-    prev_st = np.stack([stage._prev_st for stage in stages])  # type: ignore[misc]
+    # concatenate + reshape: np.stack costs a Python-level call per tracker
+    b = len(stages)
+    prev_pos = np.concatenate([stage._prev_pos for stage in stages]).reshape(b, -1, 3)
+    prev_st = np.concatenate([stage._prev_st for stage in stages]).reshape(b, -1)
     aligned = np.empty_like(pos)
     _align_rows(t, pos, station_t, prev_pos, prev_st, MAX_ALIGN_GAP_S, aligned)
     angles = solve([sv for sv in solvers if sv is not None], aligned, t)
