@@ -1299,39 +1299,66 @@ def warm_up() -> bool:
     return True
 
 
-def _solve_compiled(
-    kern: Any, items: list[tuple[IKSolver, FloatArray, FloatArray | None]], p_all: FloatArray
-) -> list[IKResult]:
-    """:func:`solve_many` on the compiled per-frame solve: one call for every frame."""
-    m = len(items)
-    if m == 1:
-        solver, _, t = items[0]
-        n = p_all.shape[0]
-        rows, q, tracked = solver._row[None], solver._q, solver._tracked
-        state = solver.state_[None]  # a view: the kernel advances the solver's own state
-        seg = np.array([0, n], dtype=np.int64)
-        tt = solver._times(t, n)
-    else:
-        counts = [it[1].shape[0] for it in items]
-        n = p_all.shape[0]
-        rows = np.stack([it[0]._row for it in items])
-        q = np.concatenate([it[0]._q for it in items])
-        tracked = np.concatenate([it[0]._tracked for it in items])
-        state = np.stack([it[0].state_ for it in items])
-        seg = np.zeros(m + 1, dtype=np.int64)
-        np.cumsum(counts, out=seg[1:])
-        tt = np.concatenate([sv._times(t, k) for (sv, _, t), k in zip(items, counts, strict=True)])
+def _gather(solvers: Sequence[IKSolver]) -> tuple[FloatArray, FloatArray, Any, FloatArray]:
+    """The kernel's per-solver rows ``(arm row, q, tracked, state)``, one row a solver
+    (concatenate + reshape: np.stack costs a Python-level call per solver)."""
+    b = len(solvers)
+    return (
+        np.concatenate([sv._row for sv in solvers]).reshape(b, -1),
+        np.concatenate([sv._q for sv in solvers]),
+        np.concatenate([sv._tracked for sv in solvers]),
+        np.concatenate([sv.state_ for sv in solvers]).reshape(b, -1),
+    )
+
+
+def _run_kernel(
+    kern: Any,
+    solvers: tuple[FloatArray, FloatArray, Any, FloatArray],
+    seg: Any,
+    p: FloatArray,
+    tt: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, Any]:
+    """One call of the compiled solve over every frame of ``p`` ``(n, 4, 3)`` (solver j's
+    frames ``seg[j]:seg[j + 1]``); returns ``(rotations (n, 9), elevation terms (n,),
+    angles (n, 4), residuals (n,), shoulders (n, 3), singular (m,))``."""
+    rows, q, tracked, state = solvers
+    n, m = p.shape[0], rows.shape[0]
     rm = np.empty((n, 9))
     er = np.empty(n)
     angles = np.empty((n, 4))
     resid = np.empty(n)
     sh = np.empty((n, 3))
     singular = np.empty(m, dtype=np.bool_)
-    p = np.ascontiguousarray(p_all, dtype=np.float64)
     kern.solve(
-        rows, q, tracked, state, seg, p, np.ascontiguousarray(tt, dtype=np.float64),
-        _kernel_cfg(), rm, er, angles, resid, sh, singular,
+        rows, q, tracked, state, seg, p, tt, _kernel_cfg(), rm, er, angles, resid, sh,
+        singular,
     )  # fmt: skip
+    return rm, er, angles, resid, sh, singular
+
+
+def _solve_compiled(
+    kern: Any, items: list[tuple[IKSolver, FloatArray, FloatArray | None]], p_all: FloatArray
+) -> list[IKResult]:
+    """:func:`solve_many` on the compiled per-frame solve: one call for every frame."""
+    m = len(items)
+    n = p_all.shape[0]
+    if m == 1:
+        solver, _, t = items[0]
+        # views: the kernel advances the solver's own state
+        gathered = (solver._row[None], solver._q, solver._tracked, solver.state_[None])
+        seg = np.array([0, n], dtype=np.int64)
+        tt = solver._times(t, n)
+    else:
+        counts = [it[1].shape[0] for it in items]
+        gathered = _gather([it[0] for it in items])
+        seg = np.zeros(m + 1, dtype=np.int64)
+        np.cumsum(counts, out=seg[1:])
+        tt = np.concatenate([sv._times(t, k) for (sv, _, t), k in zip(items, counts, strict=True)])
+    state = gathered[3]
+    p = np.ascontiguousarray(p_all, dtype=np.float64)
+    rm, er, angles, resid, sh, singular = _run_kernel(
+        kern, gathered, seg, p, np.ascontiguousarray(tt, dtype=np.float64)
+    )
     if m == 1:
         if singular[0]:
             angles, solver.last_sfe_ = angles_from_rotation(
@@ -1367,21 +1394,11 @@ def solve_rows(solvers: Sequence[IKSolver], p: FloatArray, t: FloatArray) -> Flo
     if kern is None:
         return None
     b = len(solvers)
-    # concatenate + reshape: np.stack costs a Python-level call per solver
-    rows = np.concatenate([sv._row for sv in solvers]).reshape(b, -1)
-    q = np.concatenate([sv._q for sv in solvers])
-    tracked = np.concatenate([sv._tracked for sv in solvers])
-    state = np.concatenate([sv.state_ for sv in solvers]).reshape(b, -1)
-    rm = np.empty((b, 9))
-    er = np.empty(b)
-    angles = np.empty((b, 4))
-    resid = np.empty(b)
-    sh = np.empty((b, 3))
-    singular = np.empty(b, dtype=np.bool_)
-    kern.solve(
-        rows, q, tracked, state, np.arange(b + 1, dtype=np.int64), p, t, _kernel_cfg(),
-        rm, er, angles, resid, sh, singular,
-    )  # fmt: skip
+    gathered = _gather(solvers)
+    state = gathered[3]
+    rm, er, angles, _, _, singular = _run_kernel(
+        kern, gathered, np.arange(b + 1, dtype=np.int64), p, t
+    )
     sfe = angles[:, 0].tolist()
     for j, solver in enumerate(solvers):
         solver.state_ = state[j]

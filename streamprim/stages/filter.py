@@ -32,6 +32,7 @@ from streamprim.primitives.filtering import (
     butterworth_sos,
     steady_state_zi,
 )
+from streamprim.stages.bank import SlotBank
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -94,11 +95,11 @@ def _sosfilt_rows(
     return -1
 
 
-class FilterBank:
+class FilterBank(SlotBank):
     """The state of several :class:`CausalButterworth` filters with the same channels and
     number of sections, one slot each: ``coef`` ``(slots, s, 5)``, ``state``
     ``(slots, c, 2 s)``, ``ready`` ``(slots,)`` (the state is set: a first sample was
-    seen). Grows by doubling; a slot lives as long as the bank."""
+    seen)."""
 
     coef: FloatArray
     state: FloatArray
@@ -107,25 +108,14 @@ class FilterBank:
     def __init__(self, channels: int, sections: int, size: int = 1) -> None:
         self.channels = channels
         self.sections = sections
-        self.used = 0
-        self._alloc(max(1, size))
-
-    def _alloc(self, size: int) -> None:
-        n = self.used
-        old = None if n == 0 else (self.coef, self.state, self.ready)
-        self.coef = np.zeros((size, self.sections, 5), dtype=np.float64)
-        self.state = np.zeros((size, self.channels, 2 * self.sections), dtype=np.float64)
-        self.ready = np.zeros(size, dtype=np.bool_)
-        if old is not None:
-            self.coef[:n], self.state[:n], self.ready[:n] = old[0][:n], old[1][:n], old[2][:n]
-
-    def take(self) -> int:
-        """A fresh slot (no state)."""
-        if self.used == self.ready.shape[0]:
-            self._alloc(2 * self.ready.shape[0])
-        k = self.used
-        self.used += 1
-        return k
+        super().__init__(
+            {
+                "coef": ((sections, 5), np.float64, "zeros"),
+                "state": ((channels, 2 * sections), np.float64, "zeros"),
+                "ready": ((), np.bool_, "zeros"),
+            },
+            size,
+        )
 
     def adopt(self, filt: CausalButterworth) -> None:
         """Move ``filt``'s coefficients and state into a slot of this bank."""
@@ -134,12 +124,9 @@ class FilterBank:
                 f"FilterBank for {self.channels} channels and {self.sections} sections "
                 f"cannot hold a filter with {filt.channels} and {filt.sections}"
             )
-        if filt._bank is self:
-            return
-        k = self.take()
-        src, j = filt._bank, filt._slot
-        self.coef[k], self.state[k], self.ready[k] = src.coef[j], src.state[j], src.ready[j]
-        filt._bank, filt._slot = self, k
+        if filt._bank is not self:
+            filt._slot = self.move_from(filt._bank, filt._slot)
+            filt._bank = self
 
 
 class CausalButterworth:

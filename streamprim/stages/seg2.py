@@ -43,6 +43,7 @@ from streamprim.primitives.segmentation import (
     velocity_from_difference,
     z_from_velocity,
 )
+from streamprim.stages.bank import SlotBank
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -102,14 +103,13 @@ _SEEN, _HAS_LAST, _OPEN, _START, _LEN, _MAX = range(6)
 _LAST_T, _LAST_Z, _FS, _THRESHOLD = range(4)
 
 
-class Seg2Bank:
+class Seg2Bank(SlotBank):
     """The state of several :class:`IncrementalSeg2` detectors with the same channels and
     ``max_samples``, one slot each, in arrays the compiled step indexes by slot.
 
     ``si`` ``(slots, 6)`` and ``sf`` ``(slots, 4)`` the scalar state and settings (see the
     ``_SEEN`` ... names), ``lx`` ``(slots, c)`` the previous sample, ``bt``, ``bx``, ``bz``
-    the open segment's times, angles and z (``max_samples + 1`` rows per slot). Grows by
-    doubling; a slot lives as long as the bank.
+    the open segment's times, angles and z (``max_samples + 1`` rows per slot).
     """
 
     si: npt.NDArray[np.int64]
@@ -122,32 +122,18 @@ class Seg2Bank:
     def __init__(self, channels: int, max_samples: int, size: int = 1) -> None:
         self.channels = channels
         self.max_samples = max_samples
-        self.used = 0
-        self._alloc(max(1, size))
-
-    def _alloc(self, size: int) -> None:
-        cap, c = self.max_samples + 1, self.channels
-        old = None if self.used == 0 else (self.si, self.sf, self.lx, self.bt, self.bx, self.bz)
-        self.si = np.zeros((size, 6), dtype=np.int64)
-        self.sf = np.zeros((size, 4), dtype=np.float64)
-        self.lx = np.zeros((size, c), dtype=np.float64)
-        self.bt = np.empty((size, cap), dtype=np.float64)
-        self.bx = np.empty((size, cap, c), dtype=np.float64)
-        self.bz = np.empty((size, cap), dtype=np.float64)
-        if old is not None:
-            n = self.used
-            for new, prev in zip(
-                (self.si, self.sf, self.lx, self.bt, self.bx, self.bz), old, strict=True
-            ):
-                new[:n] = prev[:n]
-
-    def take(self) -> int:
-        """A fresh slot (zeroed state)."""
-        if self.used == self.si.shape[0]:
-            self._alloc(2 * self.si.shape[0])
-        k = self.used
-        self.used += 1
-        return k
+        cap = max_samples + 1
+        super().__init__(
+            {
+                "si": ((6,), np.int64, "zeros"),
+                "sf": ((4,), np.float64, "zeros"),
+                "lx": ((channels,), np.float64, "zeros"),
+                "bt": ((cap,), np.float64, "empty"),
+                "bx": ((cap, channels), np.float64, "empty"),
+                "bz": ((cap,), np.float64, "empty"),
+            },
+            size,
+        )
 
     def adopt(self, det: IncrementalSeg2) -> None:
         """Move ``det``'s state into a slot of this bank (it goes on where it was)."""
@@ -156,13 +142,9 @@ class Seg2Bank:
                 f"Seg2Bank for {self.channels} channels and max_samples {self.max_samples} "
                 f"cannot hold a detector with {det.channels} and {det.max_samples}"
             )
-        if det._bank is self:
-            return
-        k = self.take()
-        src, j = det._bank, det._slot
-        for name in ("si", "sf", "lx", "bt", "bx", "bz"):
-            getattr(self, name)[k] = getattr(src, name)[j]
-        det._bank, det._slot = self, k
+        if det._bank is not self:
+            det._slot = self.move_from(det._bank, det._slot)
+            det._bank = self
 
 
 @jit
