@@ -416,11 +416,10 @@ def push_many(
     one_t: list[FloatArray] = []
     one_raw: list[FloatArray] = []
     rows: tuple[FloatArray, FloatArray] | None = None
-    rest = _live_rows(pipes, chunks, frames)
-    if rest[1] is not None:
-        one, (t, raw), rows = rest[1]
+    slow, live = _live_rows(pipes, chunks, frames)
+    if live is not None:
+        one, (t, raw), rows = live
         one_t, one_raw = [t], [raw]
-    slow = rest[0]
     for i in slow:
         if frames[i] is not None:
             continue  # a live row assembled already, back for the tracker-by-tracker IK
@@ -539,66 +538,51 @@ def _downstream_rows(
     rows: tuple[FloatArray, FloatArray] | None = None,
 ) -> None:
     """The filter and SEG-2 for trackers ``idx`` with one frame of angles each (``t``
-    ``(b,)``, ``raw`` ``(b, 4)``), together; results into ``out``. ``frames[i]``: tracker
-    i's Frames, or None for the first ``len(rows[0])`` of ``idx``, whose frames are the rows
-    of ``rows`` (``(station_t, positions)``)."""
-    n_rows = 0 if rows is None else rows[0].shape[0]
-    frame_of = {i: (j if j < n_rows else None) for j, i in enumerate(idx)}
-
-    def step_frames(i: int) -> dict[str, Any]:
-        j = frame_of[i]
-        if j is None or rows is None:
-            return {"frames": frames[i]}
-        return {"frame_rows": (rows[0], rows[1], j)}
-
+    ``(b,)``, ``raw`` ``(b, 4)``, finite or not), together; results into ``out``.
+    ``frames[i]``: tracker i's Frames; the first ``len(rows[0])`` of ``idx`` have None
+    there, their frames being the rows of ``rows`` (``(station_t, positions)``)."""
     from streamprim.stages.filter import process_rows
     from streamprim.stages.seg2 import push_rows
 
-    def alone(j: int, i: int) -> None:
-        # a frame that is not finite fails on its own tracker's stages, with their error
-        try:
-            step = pipes[i]._downstream(t[j : j + 1], raw[j : j + 1], chunks[i].arrived)
-        except StreamprimError as exc:
-            out[i] = exc
-        else:
-            out[i] = StepOutput(step.angles, step.segments, step.arrived, **step_frames(i))
+    n_rows = 0 if rows is None else rows[0].shape[0]
+    at = list(range(len(idx)))  # each tracker's place in the arguments (and in rows)
+
+    def step(
+        k: int,
+        i: int,
+        angles: AnglesChunk | None,
+        segments: list[SegmentMessage],
+        angle_rows: tuple[FloatArray, FloatArray, FloatArray, int] | None = None,
+    ) -> StepOutput:
+        frame_rows = (rows[0], rows[1], k) if rows is not None and k < n_rows else None
+        return StepOutput(
+            angles, segments, chunks[i].arrived, frames[i], rows=angle_rows, frame_rows=frame_rows
+        )
 
     finite = np.isfinite(raw).all(axis=1) & np.isfinite(t)
     if not finite.all():
+        # a frame that is not finite fails on its own tracker's stages, with their error
         for j in np.flatnonzero(~finite).tolist():
-            alone(j, idx[j])
+            i = idx[j]
+            try:
+                alone = pipes[i]._downstream(t[j : j + 1], raw[j : j + 1], chunks[i].arrived)
+            except StreamprimError as exc:
+                out[i] = exc
+            else:
+                out[i] = step(j, i, alone.angles, alone.segments)
         keep = np.flatnonzero(finite).tolist()
         if not keep:
             return
-        idx, t, raw = [idx[j] for j in keep], t[keep], raw[keep]
-    raw = np.ascontiguousarray(raw)
-    filters = [pipes[i].filter for i in idx]
-    filtered = process_rows(filters, raw)
-    bad = np.flatnonzero(~np.isfinite(filtered).all(axis=1)).tolist()
-    if bad:  # pragma: no cover - a stable filter of finite angles stays finite
-        for j in bad:  # SEG-2 names the sample, as each tracker's own push would
-            try:
-                pipes[idx[j]]._note_rate(t[j : j + 1])
-                pipes[idx[j]].seg.push(t[j : j + 1], filtered[j : j + 1])
-            except StreamprimError as exc:
-                out[idx[j]] = exc
-        keep = [j for j in range(len(idx)) if j not in set(bad)]
-        if not keep:
-            return
-        idx, t, raw, filtered = [idx[j] for j in keep], t[keep], raw[keep], filtered[keep]
+        idx, at = [idx[j] for j in keep], keep
+        t, raw = t[keep], np.ascontiguousarray(raw[keep])
+    # a stable filter of finite angles gives finite angles: SEG-2 needs no other check
+    filtered = process_rows([pipes[i].filter for i in idx], raw)
     closed = push_rows([pipes[i].seg for i in idx], t, filtered)
     for j, i in enumerate(idx):
         pipe = pipes[i]
-        if pipe._rate_n <= RATE_FRAMES:
-            pipe._note_rate(t[j : j + 1])
+        pipe._note_rate(t[j : j + 1])
         segs = closed[j]
-        out[i] = StepOutput(
-            None,
-            pipe._classify(segs) if segs else [],
-            chunks[i].arrived,
-            rows=(t, raw, filtered, j),
-            **step_frames(i),
-        )
+        out[i] = step(at[j], i, None, pipe._classify(segs) if segs else [], (t, raw, filtered, j))
 
 
 def dispatch(step: StepOutput, listeners: Sequence[Listener]) -> None:

@@ -13,14 +13,23 @@ from typing import Any
 
 import numpy as np
 
+from streamprim.errors import SegmentationError
+
 
 class SlotBank:
     """Named arrays with a leading slot axis; grows by doubling; a slot lives as long as
     the bank. ``spec``: name -> (the shape of one slot's part, dtype); the arrays start
     zeroed (or empty, where ``spec`` says ``"empty"``)."""
 
-    def __init__(self, spec: dict[str, tuple[tuple[int, ...], Any, str]], size: int = 1) -> None:
+    def __init__(
+        self,
+        spec: dict[str, tuple[tuple[int, ...], Any, str]],
+        shape: dict[str, int],
+        size: int = 1,
+    ) -> None:
         self._spec = spec
+        self.shape = shape
+        """What every stage of the bank shares (its attributes of these names)."""
         self.used = 0
         self.size = 0
         self._alloc(max(1, size))
@@ -42,12 +51,25 @@ class SlotBank:
         self.used += 1
         return k
 
-    def move_from(self, src: SlotBank, slot: int) -> int:
-        """A slot of this bank holding a copy of ``src``'s ``slot`` (same spec)."""
-        k = self.take()
-        for name in self._spec:
-            getattr(self, name)[k] = getattr(src, name)[slot]
-        return k
+    def adopt(self, stage: Any) -> None:
+        """Move ``stage``'s state (its ``_bank``'s slot ``_slot``) into a slot of this
+        bank; it goes on where it was. The stage must have this bank's :attr:`shape`."""
+        theirs = {name: getattr(stage, name) for name in self.shape}
+        if theirs != self.shape:
+            raise SegmentationError(
+                f"{type(self).__name__} for {_describe(self.shape)} cannot hold a "
+                f"{type(stage).__name__} with {_describe(theirs)}"
+            )
+        if stage._bank is not self:
+            src, j = stage._bank, stage._slot
+            k = self.take()
+            for name in self._spec:
+                getattr(self, name)[k] = getattr(src, name)[j]
+            stage._bank, stage._slot = self, k
+
+
+def _describe(shape: dict[str, int]) -> str:
+    return ", ".join(f"{name} {value}" for name, value in shape.items())
 
 
 __all__ = ["SlotBank"]

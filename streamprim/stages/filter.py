@@ -106,27 +106,15 @@ class FilterBank(SlotBank):
     ready: npt.NDArray[np.bool_]
 
     def __init__(self, channels: int, sections: int, size: int = 1) -> None:
-        self.channels = channels
-        self.sections = sections
         super().__init__(
             {
                 "coef": ((sections, 5), np.float64, "zeros"),
                 "state": ((channels, 2 * sections), np.float64, "zeros"),
                 "ready": ((), np.bool_, "zeros"),
             },
+            {"channels": channels, "sections": sections},
             size,
         )
-
-    def adopt(self, filt: CausalButterworth) -> None:
-        """Move ``filt``'s coefficients and state into a slot of this bank."""
-        if (filt.channels, filt.sections) != (self.channels, self.sections):
-            raise SegmentationError(
-                f"FilterBank for {self.channels} channels and {self.sections} sections "
-                f"cannot hold a filter with {filt.channels} and {filt.sections}"
-            )
-        if filt._bank is not self:
-            filt._slot = self.move_from(filt._bank, filt._slot)
-            filt._bank = self
 
 
 class CausalButterworth:

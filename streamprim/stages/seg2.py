@@ -120,8 +120,6 @@ class Seg2Bank(SlotBank):
     bz: FloatArray
 
     def __init__(self, channels: int, max_samples: int, size: int = 1) -> None:
-        self.channels = channels
-        self.max_samples = max_samples
         cap = max_samples + 1
         super().__init__(
             {
@@ -132,19 +130,9 @@ class Seg2Bank(SlotBank):
                 "bx": ((cap, channels), np.float64, "empty"),
                 "bz": ((cap,), np.float64, "empty"),
             },
+            {"channels": channels, "max_samples": max_samples},
             size,
         )
-
-    def adopt(self, det: IncrementalSeg2) -> None:
-        """Move ``det``'s state into a slot of this bank (it goes on where it was)."""
-        if (det.channels, det.max_samples) != (self.channels, self.max_samples):
-            raise SegmentationError(
-                f"Seg2Bank for {self.channels} channels and max_samples {self.max_samples} "
-                f"cannot hold a detector with {det.channels} and {det.max_samples}"
-            )
-        if det._bank is not self:
-            det._slot = self.move_from(det._bank, det._slot)
-            det._bank = self
 
 
 @jit
