@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import os
 import time
+import tty
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -158,3 +159,77 @@ def test_asyncio_transport_on_a_real_pty_reconnects(pty_rig: list[PtyRig], tmp_p
     # close() stopped the stream: it wrote the stop command, which the emulator's own thread
     # reads off the pty a moment later
     assert r.emu.wait_until(lambda dev: not dev.continuous, timeout=5.0)
+
+
+def test_asyncio_reads_come_a_whole_measurement_cycle_at_a_time(
+    pty_rig: list[PtyRig], tmp_path: Path
+) -> None:
+    # the device sends one record per 1/120 s tick; a reader woken per record would wake
+    # four times per frame with four receivers: reads end with the last station's record
+    r = make(pty_rig, tmp_path, 4)
+
+    async def main() -> tuple[list[list[Record]], AsyncFastrak, int]:
+        trk = AsyncFastrak(r.config(watchdog_s=2.0))
+        reads: list[list[Record]] = []
+        end = time.monotonic() + 30
+        async with trk:
+            first = r.dev.records_sent
+            while sum(map(len, reads)) < 240 and time.monotonic() < end:
+                got = await trk.read(timeout=0.5)
+                if got:
+                    reads.append(got)
+        return reads, trk, first
+
+    reads, trk, first = asyncio.run(main())
+    recs = [x for read in reads for x in read]
+    assert [x.raw for x in recs] == r.clean()[first : first + len(recs)]  # none lost
+    whole = [read for read in reads if [x.station for x in read] == [1, 2, 3, 4]]
+    assert len(whole) >= 0.8 * len(reads), [[x.station for x in read] for read in reads]
+    assert trk.decoder.stats.rejected_total == 0
+
+
+def test_an_incomplete_cycle_is_handed_over_after_the_hold(tmp_path: Path) -> None:
+    from fastrak.clock import SystemClock
+    from fastrak.codec import encode_record
+    from fastrak.outputlist import RecordFormat, Units
+    from fastrak.transport import _AsyncPort, _CycleEnd, open_port
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    cfg = FastrakConfig(path)
+    cyc = _CycleEnd.of(cfg)
+    assert cyc is not None
+    assert cyc.head == b"04"
+    assert 0.04 < cyc.hold_s < 0.06
+    fmt = RecordFormat(OutputList((2, 1)), Format.ASCII, Units.CM)
+    rec = {s: encode_record(s, (1.0 * s, 2.0, 3.0), fmt) for s in (1, 2, 3, 4)}
+
+    async def main() -> tuple[list[bytes], float, list[bytes]]:
+        loop = asyncio.get_running_loop()
+        port = _AsyncPort(open_port(path, timeout=0.05), SystemClock(), loop)
+        await port.start()
+        port.cycle = cyc
+        try:
+            # station 1 alone (the rest of the cycle lost): handed over at the hold, not at
+            # the end of the read's wait
+            os.write(master, rec[1])
+            t0 = time.monotonic()
+            alone = await port.read(2.0)
+            waited = time.monotonic() - t0
+            # a whole cycle, the last record in two pieces: handed over once it is complete
+            for k, data in enumerate([rec[2], rec[3], rec[4][:10], rec[4][10:]]):
+                loop.call_later(0.005 * (k + 1), os.write, master, data)
+            cycle = await port.read(2.0)
+            return [d for _, d in alone], waited, [d for _, d in cycle]
+        finally:
+            port.close()
+
+    try:
+        alone, waited, cycle = asyncio.run(main())
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert b"".join(alone) == rec[1]
+    assert 0.8 * cyc.hold_s <= waited < 1.0
+    assert b"".join(cycle) == rec[2] + rec[3] + rec[4]

@@ -381,6 +381,19 @@ class _Core:
             self.last_record_t = t
         return recs
 
+    def received_many(self, chunks: Sequence[tuple[float, bytes]]) -> list[Record]:
+        """:meth:`received` for several reads, decoded in one pass (the same records)."""
+        if len(chunks) == 1:
+            return self.received(chunks[0][1], chunks[0][0])
+        if self.capture is not None:
+            for t, data in chunks:
+                if data:
+                    self.capture.write(data, t, RX)
+        recs = self.decoder.feed_many([(data, t) for t, data in chunks if data])
+        if recs:
+            self.last_record_t = chunks[-1][0]
+        return recs
+
     def sent(self, data: bytes) -> None:
         if self.capture is not None:
             self.capture.write(data, self.clock.now(), TX)
@@ -754,12 +767,52 @@ class Fastrak:
 # asyncio transport
 
 
+CYCLE_HOLD = 1.5
+"""An incomplete measurement cycle is handed over after this many cycle times."""
+
+DEVICE_RATE_HZ = 120.0
+"""The FASTRAK measures one receiver per tick of this rate."""
+
+
+@dataclass(frozen=True)
+class _CycleEnd:
+    """The last record of a measurement cycle: ``length`` bytes, starting with ``head``
+    (``0`` and the last station's digit), ending with CR LF."""
+
+    length: int
+    head: bytes
+    hold_s: float
+
+    @classmethod
+    def of(cls, config: FastrakConfig) -> _CycleEnd | None:
+        """For ``config``'s stream; None when its last station's records have no CR LF to
+        frame them by (then every read is handed over at once)."""
+        last = config.stations[-1]
+        fmt = config.formats()[last]
+        if not fmt.output_list.terminated:
+            return None
+        hold = CYCLE_HOLD * len(config.stations) / DEVICE_RATE_HZ
+        return cls(fmt.length, b"0" + str(last).encode(), hold)
+
+
+def _resolve(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
 class _AsyncPort(asyncio.Protocol):
     """Bytes from the port, each chunk with its read time; writes; flush; close.
 
     Ports with a file descriptor use pyserial-asyncio-fast (the event loop watches the
     fd); ports without one (URL handlers such as ``fastrak-sim://``) are read by a worker
     thread that hands each chunk to the loop.
+
+    While streaming, :meth:`read` returns once a whole measurement cycle is in (``cycle``:
+    the bytes end with the last station's record), not at each record: a FASTRAK sends one
+    record per 1/120 s tick, so with four receivers a reader woken per read would wake four
+    times per frame, although nothing downstream can use a frame before its last record.
+    Bytes that do not complete a cycle (a record lost on the line, a receiver switched off)
+    are handed over after ``hold_s`` at the latest.
     """
 
     def __init__(self, ser: Any, clock: Clock, loop: asyncio.AbstractEventLoop) -> None:
@@ -767,9 +820,14 @@ class _AsyncPort(asyncio.Protocol):
         self.clock = clock
         self.loop = loop
         self.chunks: list[tuple[float, bytes]] = []
-        self.ready = asyncio.Event()
         self.error: BaseException | None = None
         self.transport: Any = None
+        self.cycle: _CycleEnd | None = None
+        """While streaming: what the bytes of a whole cycle end with (None: wake at once)."""
+        self._tail = b""  # the last bytes received, as long as ``cycle`` needs
+        self._due = False  # what is buffered should be handed over now
+        self._waiter: asyncio.Future[None] | None = None
+        self._hold: asyncio.TimerHandle | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
 
@@ -794,15 +852,14 @@ class _AsyncPort(asyncio.Protocol):
 
     # asyncio.Protocol
     def data_received(self, data: bytes) -> None:
-        self.chunks.append((self.clock.now(), bytes(data)))
-        self.ready.set()
+        self._deliver(self.clock.now(), bytes(data))
 
     def connection_lost(self, exc: Exception | None) -> None:
         if exc is not None:
             self.error = exc
         elif self.error is None:
             self.error = PortError("the port was closed")
-        self.ready.set()
+        self._wake()
 
     def _reader(self) -> None:
         ser = self.ser
@@ -823,7 +880,44 @@ class _AsyncPort(asyncio.Protocol):
 
     def _deliver(self, t: float, data: bytes) -> None:
         self.chunks.append((t, data))
-        self.ready.set()
+        cyc = self.cycle
+        if cyc is None:
+            self._wake()
+            return
+        tail = self._tail + data
+        self._tail = tail = tail[-cyc.length :]
+        if len(tail) == cyc.length and tail.startswith(cyc.head) and tail.endswith(b"\r\n"):
+            self._wake()
+        elif self._hold is None and not self._due:
+            self._hold = self.loop.call_later(cyc.hold_s, self._wake)
+
+    def _wake(self) -> None:
+        self._due = True
+        if self._hold is not None:
+            self._hold.cancel()
+            self._hold = None
+        w = self._waiter
+        if w is not None and not w.done():
+            w.set_result(None)
+
+    async def read(self, wait_s: float) -> list[tuple[float, bytes]]:
+        """What has come, once it is due (see the class) or after ``wait_s``."""
+        if not self._due and self.error is None:
+            waiter = self._waiter = self.loop.create_future()
+            timer = self.loop.call_later(wait_s, _resolve, waiter)
+            try:
+                await waiter
+            finally:
+                timer.cancel()
+                self._waiter = None
+        self._due = False
+        if self._hold is not None:
+            self._hold.cancel()
+            self._hold = None
+        out, self.chunks = self.chunks, []
+        if not out and self.error is not None:
+            raise PortError(f"port lost: {self.error}")
+        return out
 
     def write(self, data: bytes) -> None:
         if self.error is not None:
@@ -833,18 +927,9 @@ class _AsyncPort(asyncio.Protocol):
         else:
             self.ser.write(data)
 
-    async def read(self, wait_s: float) -> list[tuple[float, bytes]]:
-        if not self.chunks and self.error is None:
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self.ready.wait(), wait_s)
-        self.ready.clear()
-        out, self.chunks = self.chunks, []
-        if not out and self.error is not None:
-            raise PortError(f"port lost: {self.error}")
-        return out
-
     def flush_input(self) -> None:
         self.chunks.clear()
+        self._tail = b""
         with contextlib.suppress(Exception):
             self.ser.reset_input_buffer()
 
@@ -879,6 +964,7 @@ class AsyncFastrak:
         # asyncio waits on the loop's monotonic clock, so this transport uses the real one
         self._core = _Core(config, SystemClock(), on_event, capture)
         self._port: _AsyncPort | None = None
+        self._cycle = _CycleEnd.of(config)
 
     @property
     def config(self) -> FastrakConfig:
@@ -938,6 +1024,7 @@ class AsyncFastrak:
                 await self._reconnect(deadline)
             else:
                 try:
+                    self._port.cycle = self._cycle
                     chunks = await self._port.read(
                         max(0.0, min(deadline - clock.now(), core.config.read_timeout_s))
                     )
@@ -945,9 +1032,9 @@ class AsyncFastrak:
                     self._drop_port()
                     core.lost(exc)
                     continue
-                recs: list[Record] = []
-                for t, data in chunks:
-                    recs.extend(core.received(data, t))
+                # one decoder pass for all the reads of the cycle (a pty or a USB adapter
+                # may split a record over several)
+                recs = core.received_many(chunks) if chunks else []
                 if recs:
                     core.stats.records += len(recs)
                     return recs
@@ -999,6 +1086,7 @@ class AsyncFastrak:
 
     async def _read_chunk(self, wait_s: float) -> None:
         assert self._port is not None
+        self._port.cycle = None  # replies: hand each read over at once
         for t, data in await self._port.read(wait_s):
             self._core.received(data, t)
 
