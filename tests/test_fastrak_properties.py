@@ -39,6 +39,9 @@ LISTS = [
     (Format.BINARY, "18,20,1"),
 ]
 
+# the ASCII lists of fixed-point fields (extended precision, 52, takes the general path)
+SHORT_LISTS = [(f, ol) for f, ol in LISTS if f is Format.ASCII and "52" not in ol.split(",")]
+
 
 def decode_in_pieces(dec: Decoder, data: bytes, cuts: list[int]) -> list[Record]:
     edges = [0, *sorted({c % (len(data) + 1) for c in cuts}), len(data)]
@@ -95,8 +98,8 @@ class Damaged:
 
 
 @st.composite
-def damaged_streams(draw: st.DrawFn) -> Damaged:
-    fmt, ol = draw(st.sampled_from(LISTS))
+def damaged_streams(draw: st.DrawFn, lists: list[tuple[Format, str]] = LISTS) -> Damaged:
+    fmt, ol = draw(st.sampled_from(lists))
     rf = RecordFormat(OutputList.parse(ol), fmt, Units.CM)
     n = draw(st.integers(3, 25))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
@@ -190,3 +193,86 @@ def test_bulk_and_single_candidate_checks_agree(
     exact = np.array([lay.check(r[None, :], precise=True)[0][0] for r in rows])
     assert ((fast == rf.length) == (exact == rf.length)).all()
     assert ((fast == -1) == (exact == -1)).all()
+
+
+@SETTINGS
+@given(
+    which=st.sampled_from(SHORT_LISTS),
+    seed=st.integers(0, 2**32 - 1),
+    edits=st.lists(
+        st.tuples(st.integers(0, 300), st.sampled_from(list(b" -0123456789.\r\nE+x\x00"))),
+        max_size=6,
+    ),
+)
+def test_the_short_read_parser_accepts_exactly_what_the_checks_accept(
+    which: tuple[Format, str], seed: int, edits: list[tuple[int, int]]
+) -> None:
+    # live reads are parsed record by record with one regex a layout; it must accept the
+    # same records as the vectorised checks, with the same values to the last bit
+    from fastrak.codec import _Layout
+
+    fmt, ol = which
+    rf = RecordFormat(OutputList.parse(ol), fmt, Units.CM)
+    rng = np.random.default_rng(seed)
+    rows = np.array(
+        [np.frombuffer(encode_record(1, _values(rf, rng), rf), np.uint8) for _ in range(8)]
+    )
+    for pos, byte in edits:
+        rows[pos % 8, (pos // 8) % rf.length] = byte
+    lay = _Layout((1,), rf)
+    assert lay.scalar is not None
+    fail, vals = lay.check(rows, precise=True)
+    for row, f, v in zip(rows, fail, vals, strict=True):
+        m = lay.scalar.fullmatch(row.tobytes())
+        assert (m is not None) == (f == rf.length), row.tobytes()
+        if m is not None:
+            assert [repr(float(x)) for x in m.groups()] == [repr(x) for x in v.tolist()]
+
+
+def _record_fields(recs: list[Record]) -> list[tuple[object, ...]]:
+    return [
+        (r.station, r.error, tuple(map(repr, r.values)), r.raw, repr(r.t), r.offset) for r in recs
+    ]
+
+
+@SETTINGS
+@given(
+    stream=damaged_streams(SHORT_LISTS),
+    clean=st.booleans(),
+    cuts=st.lists(st.integers(0, 10_000), max_size=40),
+    untimed=st.sets(st.integers(0, 40), max_size=3),
+    flagged=st.sets(st.integers(0, 25), max_size=4),
+    many=st.booleans(),
+)
+def test_short_reads_decode_as_the_general_path_does(
+    stream: Damaged,
+    clean: bool,
+    cuts: list[int],
+    untimed: set[int],
+    flagged: set[int],
+    many: bool,
+) -> None:
+    # the same records (times and offsets included), statistics and state, whatever the
+    # damage and however the bytes are cut into reads, timed or not; some records carry
+    # the device's error letter (a receiver out of the motion box)
+    marked = [r[:2] + b"x" + r[3:] if i in flagged else r for i, r in enumerate(stream.originals)]
+    data = b"".join(marked) if clean else stream.data
+    edges = [0, *sorted({c % (len(data) + 1) for c in cuts}), len(data)]
+    pieces = [
+        (data[a:b], None if i in untimed else 10.0 + 0.004 * i)
+        for i, (a, b) in enumerate(itertools.pairwise(edges))
+    ]
+    outs = []
+    for short in (True, False):
+        dec = Decoder(stream.ol, format=stream.fmt, units=Units.CM, byte_time=10 / 115200)
+        dec._short &= short  # the path under test (where it applies), or the vectorised one
+        got: list[Record] = []
+        if many:
+            for k in range(0, len(pieces), 3):
+                got.extend(dec.feed_many(pieces[k : k + 3]))
+        else:
+            for piece, t in pieces:
+                got.extend(dec.feed(piece, t))
+        got.extend(dec.flush())
+        outs.append((_record_fields(got), dec.stats, dec.pending, dec._last_t))
+    assert outs[0] == outs[1]

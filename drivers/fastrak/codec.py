@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 import struct
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -153,6 +154,41 @@ REASONS = ("truncated", "malformed", "terminator", "implausible", "unconfirmed",
 
 # -------------------------------------------------------------------------------------
 # compiled record layout
+
+
+_SHORT_READ_RECORDS = 16
+"""A feed holding at most this many records is decoded record by record in Python (when
+every layout allows it): live, a read is one measurement cycle, and the vectorised checks'
+fixed cost is several times what parsing four records costs."""
+
+
+def _fixed_field(ints: int, decimals: int) -> str:
+    # C's %7.2f / %7.4f: the integer part right-aligned in ``ints`` columns (spaces, an
+    # optional minus, digits without a leading zero), a dot, ``decimals`` digits; the
+    # lookahead checks the shape, the class and count fix the width
+    return rf"((?=\ *-?(?:0|[1-9][0-9]*)\.)[ \-0-9]{{{ints}}}\.[0-9]{{{decimals}}})"
+
+
+def _scalar_pattern(fmt: RecordFormat, stations: Sequence[int]) -> re.Pattern[bytes] | None:
+    """The record as one regex (header, then each field), for ASCII layouts of
+    fixed-point fields, spaces and CR LF only; None for any other layout."""
+    if fmt.format is not Format.ASCII:
+        return None
+    parts = [f"0[{''.join(str(s) for s in stations)}][ A-Za-z]"]
+    for code in fmt.output_list.items:
+        it = ITEMS[code]
+        kind = it.kind(fmt.format)
+        if kind is FieldKind.SPACE:
+            parts.append(" ")
+        elif kind is FieldKind.CRLF:
+            parts.append("\r\n")
+        elif kind is FieldKind.FIXED2:
+            parts.extend([_fixed_field(4, 2)] * it.count)
+        elif kind is FieldKind.FIXED4:
+            parts.extend([_fixed_field(2, 4)] * it.count)
+        else:
+            return None
+    return re.compile("".join(parts).encode("ascii"))
 
 
 class _Layout:
@@ -331,6 +367,9 @@ class _Layout:
         self.hi = hi
         self.bounded = np.flatnonzero(np.isfinite(lo))
         self.norm_groups = [np.array(g, ip) for g in norm_groups]
+        self.scalar = None if self.bounded.size else _scalar_pattern(fmt, self.stations)
+        """For :meth:`Decoder.feed`'s short-read path: a regex that matches exactly the
+        records :meth:`check` accepts, with a group per value (None: not this layout)."""
 
     def check(self, R: U8, *, precise: bool = False) -> tuple[I64, F64]:
         """Validate ``k`` candidate records at once.
@@ -703,6 +742,9 @@ class Decoder:
             self.format is Format.BINARY if self._confirm_opt is None else self._confirm_opt
         )
         self._bulk_rows = 4
+        # every station's layout parses record by record: short feeds take that path
+        self._short = all(lay.scalar is not None for lay in self._layouts.values())
+        self._short_max = _SHORT_READ_RECORDS * max(lay.length for lay in self._layouts.values())
 
     @property
     def pending(self) -> int:
@@ -738,6 +780,12 @@ class Decoder:
 
     def feed(self, data: bytes | bytearray | memoryview, t: float | None = None) -> list[Record]:
         """Add bytes read at monotonic time ``t`` (s); return the records completed."""
+        if self._short:
+            self._append(data, t)
+            recs = self._short_records()
+            if recs is not None:
+                return recs
+            data = b""
         return self._records(self._push(data, t, final=False))
 
     def flush(self) -> list[Record]:
@@ -756,6 +804,10 @@ class Decoder:
         """Feed several ``(data, read time)`` chunks and decode them in one scan (the same
         records as feeding them one by one, fewer passes: for replaying captures)."""
         self._extend(chunks)
+        if self._short:
+            recs = self._short_records()
+            if recs is not None:
+                return recs
         return self._records(self._push(b"", None, final=False))
 
     def feed_table_many(
@@ -800,6 +852,10 @@ class Decoder:
         self, chunks: Iterable[tuple[bytes | bytearray | memoryview, float | None]]
     ) -> None:
         """:meth:`_append` for each chunk, with one copy into the buffer for all of them."""
+        if isinstance(chunks, Sequence) and len(chunks) <= _SHORT_READ_RECORDS:
+            for data, t in chunks:  # a few reads (live): numpy would cost more than this
+                self._append(data, t)
+            return
         datas: list[bytes | bytearray | memoryview] = []
         times: list[float] = []
         for data, t in chunks:
@@ -926,10 +982,13 @@ class Decoder:
                 # back-dating assumes the bytes of a read came at line rate; a burst of
                 # records read late (the line idles between ticks) could be dated before
                 # records already handed out: a record is never earlier than the last one
-                if ch is not None and not np.isnan(t).all():
-                    t = np.fmax(t, self._last_t)
-                    t = np.fmax.accumulate(t)
-                    self._last_t = float(np.nanmax(t))
+                # (a record of a read that came without a time keeps none, however the
+                # records were grouped into runs)
+                timed = ~np.isnan(t)
+                if ch is not None and timed.any():
+                    tt = np.fmax.accumulate(np.fmax(t[timed], self._last_t))
+                    t[timed] = tt
+                    self._last_t = float(tt[-1])
                 run.times = t
         if pos:
             del self._buf[:pos]
@@ -939,6 +998,82 @@ class Decoder:
             # nothing left can become a record
             self.reset(anchored=True)
         return runs
+
+    def _short_records(self) -> list[Record] | None:
+        """The records of a short, clean buffer, parsed one by one in Python: exactly what
+        :meth:`_scan` gives there (same records, times, statistics and state). None, with
+        nothing changed, when the buffer is long, or holds anything but whole records of
+        the stations' layouts followed by the start of one: then :meth:`_scan` decides."""
+        buf = self._buf
+        n = len(buf)
+        if not self._anchored or n > self._short_max or not n:
+            return None if n else []
+        data = bytes(buf)
+        layouts = self._layouts
+        found: list[tuple[int, _Layout, re.Match[bytes]]] = []
+        pos = 0
+        while pos < n:
+            if data[pos] != _ZERO:
+                return None
+            if pos + 3 > n:
+                break
+            lay = layouts.get(data[pos + 1])
+            if lay is None or not _STATUS_OK[data[pos + 2]]:
+                return None
+            end = pos + lay.length
+            if end > n:
+                break
+            assert lay.scalar is not None
+            m = lay.scalar.fullmatch(data, pos, end)
+            if m is None:
+                return None
+            found.append((pos, lay, m))
+            pos = end
+        out: list[Record] = []
+        if found:
+            base = self._base
+            reads = self._chunks.table().tolist() if self._chunks else None
+            times: list[float | None] = []
+            bt = self.byte_time
+            last = self._last_t
+            for p, _, _ in found:
+                if reads is None:
+                    times.append(None)
+                    continue
+                o = base + p
+                for start, stop, t in reads:
+                    if start <= o < stop:
+                        # as _times: back-dated within the read, never before the last
+                        last = max(t - (stop - 1 - o) * bt, last)
+                        times.append(last)
+                        break
+                else:
+                    times.append(None)  # its read came without a time
+            stats = self.stats
+            for (p, lay, m), t in zip(found, times, strict=True):
+                err = data[p + 2]
+                out.append(
+                    Record(
+                        data[p + 1] - 0x30,
+                        _CHR[err],
+                        tuple(map(float, m.groups())),
+                        lay.fmt,
+                        data[p : p + lay.length],
+                        t,
+                        base + p,
+                    )
+                )
+                if err != _SPACE:
+                    stats.flagged[_CHR[err]] = stats.flagged.get(_CHR[err], 0) + 1
+            stats.records += len(found)
+            if reads is not None:
+                self._last_t = last
+            self._accept_stations(r.station for r in out)
+        if pos:
+            del buf[:pos]
+            self._base += pos
+            self._chunks.drop_before(self._base)
+        return out
 
     def _lose(self) -> None:
         if self._anchored:
