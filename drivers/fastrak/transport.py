@@ -795,6 +795,32 @@ class _CycleEnd:
         return cls(fmt.length, b"0" + str(last).encode(), hold)
 
 
+def _direct_read(ser: Any) -> Callable[[int], bytes]:
+    """``ser.read`` for a port the event loop watches: one ``os.read`` of what is there,
+    with pyserial's errors (a readable fd that gives nothing: the device is gone)."""
+    import os
+
+    import serial
+
+    fd = ser.fileno()
+
+    def read(size: int = 1) -> bytes:
+        try:
+            data = os.read(fd, size)
+        except BlockingIOError:
+            return b""
+        except OSError as exc:
+            raise serial.SerialException(f"read failed: {exc}") from exc
+        if not data:
+            raise serial.SerialException(
+                "device reports readiness to read but returned no data "
+                "(device disconnected or multiple access on port?)"
+            )
+        return data
+
+    return read
+
+
 def _resolve(fut: asyncio.Future[None]) -> None:
     if not fut.done():
         fut.set_result(None)
@@ -846,6 +872,10 @@ class _AsyncPort(asyncio.Protocol):
             self.transport, _ = await serial_asyncio_fast.connection_for_serial(
                 self.loop, lambda: self, self.ser
             )
+            # the loop calls the transport's read when the fd is readable; pyserial's read
+            # then runs two select() calls and a timeout object around one os.read (a
+            # sixth of the live daemon's loop time): read the fd directly instead
+            self.ser.read = _direct_read(self.ser)
         else:
             self._thread = threading.Thread(target=self._reader, name="fastrak-reader", daemon=True)
             self._thread.start()
