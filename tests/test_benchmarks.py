@@ -34,6 +34,7 @@ EXPECTED = {
     "service_latency",
     "service_detection",
     "service_capacity",
+    "service_live",
     "sim_speed",
     "sim_render",
     "sim_tracking",
