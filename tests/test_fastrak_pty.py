@@ -11,6 +11,7 @@ import os
 import time
 import tty
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -205,31 +206,45 @@ def test_an_incomplete_cycle_is_handed_over_after_the_hold(tmp_path: Path) -> No
     fmt = RecordFormat(OutputList((2, 1)), Format.ASCII, Units.CM)
     rec = {s: encode_record(s, (1.0 * s, 2.0, 3.0), fmt) for s in (1, 2, 3, 4)}
 
-    async def main() -> tuple[list[bytes], float, list[bytes]]:
+    async def main() -> list[tuple[bytes, float]]:
         loop = asyncio.get_running_loop()
         port = _AsyncPort(open_port(path, timeout=0.05), SystemClock(), loop)
         await port.start()
-        port.cycle = cyc
+        got: list[tuple[bytes, float]] = []
+
+        async def read(writes: list[bytes], wait_s: float) -> None:
+            for k, data in enumerate(writes):
+                loop.call_later(0.005 * (k + 1), os.write, master, data)
+            t0 = time.monotonic()
+            chunks = await port.read(wait_s)
+            got.append((b"".join(d for _, d in chunks), time.monotonic() - t0))
+
         try:
             # station 1 alone (the rest of the cycle lost): handed over at the hold, not at
             # the end of the read's wait
-            os.write(master, rec[1])
-            t0 = time.monotonic()
-            alone = await port.read(2.0)
-            waited = time.monotonic() - t0
-            # a whole cycle, the last record in two pieces: handed over once it is complete
-            for k, data in enumerate([rec[2], rec[3], rec[4][:10], rec[4][10:]]):
-                loop.call_later(0.005 * (k + 1), os.write, master, data)
-            cycle = await port.read(2.0)
-            return [d for _, d in alone], waited, [d for _, d in cycle]
+            port.cycle = cyc
+            await read([rec[1]], 2.0)
+            # with a hold far longer than the test, what ends a cycle must wake the read:
+            # the last record in two pieces; the last record with the next cycle's start
+            # behind it in the same read (as a USB adapter hands them over)
+            port.cycle = replace(cyc, hold_s=30.0)
+            await read([rec[2], rec[3], rec[4][:10], rec[4][10:]], 60.0)
+            await read([rec[1] + rec[2] + rec[3], rec[4] + rec[1][:5]], 60.0)
+            await read([rec[1][5:] + rec[2], rec[3] + rec[4]], 60.0)
+            return got
         finally:
             port.close()
 
     try:
-        alone, waited, cycle = asyncio.run(main())
+        (alone, waited), *cycles = asyncio.run(main())
     finally:
         os.close(master)
         os.close(slave)
-    assert b"".join(alone) == rec[1]
+    assert alone == rec[1]
     assert 0.8 * cyc.hold_s <= waited < 1.0
-    assert b"".join(cycle) == rec[2] + rec[3] + rec[4]
+    assert [data for data, _ in cycles] == [
+        rec[2] + rec[3] + rec[4],
+        rec[1] + rec[2] + rec[3] + rec[4] + rec[1][:5],
+        rec[1][5:] + rec[2] + rec[3] + rec[4],
+    ]
+    assert all(took < 15.0 for _, took in cycles)  # woken by the cycle, not the hold

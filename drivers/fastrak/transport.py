@@ -31,6 +31,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 import threading
 from collections.abc import AsyncIterator, Callable, Generator, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -798,8 +799,6 @@ class _CycleEnd:
 def _direct_read(ser: Any) -> Callable[[int], bytes]:
     """``ser.read`` for a port the event loop watches: one ``os.read`` of what is there,
     with pyserial's errors (a readable fd that gives nothing: the device is gone)."""
-    import os
-
     import serial
 
     fd = ser.fileno()
@@ -834,9 +833,10 @@ class _AsyncPort(asyncio.Protocol):
     thread that hands each chunk to the loop.
 
     While streaming, :meth:`read` returns once a whole measurement cycle is in (``cycle``:
-    the bytes end with the last station's record), not at each record: a FASTRAK sends one
-    record per 1/120 s tick, so with four receivers a reader woken per read would wake four
-    times per frame, although nothing downstream can use a frame before its last record.
+    the last station's record has come, wherever it lies in a read), not at each record: a
+    FASTRAK sends one record per 1/120 s tick, so with four receivers a reader woken per
+    read would wake four times per frame, although nothing downstream can use a frame
+    before its last record.
     Bytes that do not complete a cycle (a record lost on the line, a receiver switched off)
     are handed over after ``hold_s`` at the latest.
     """
@@ -850,7 +850,7 @@ class _AsyncPort(asyncio.Protocol):
         self.transport: Any = None
         self.cycle: _CycleEnd | None = None
         """While streaming: what the bytes of a whole cycle end with (None: wake at once)."""
-        self._tail = b""  # the last bytes received, as long as ``cycle`` needs
+        self._tail = b""  # the last bytes received, one short of a record
         self._due = False  # what is buffered should be handed over now
         self._waiter: asyncio.Future[None] | None = None
         self._hold: asyncio.TimerHandle | None = None
@@ -914,11 +914,19 @@ class _AsyncPort(asyncio.Protocol):
         if cyc is None:
             self._wake()
             return
-        tail = self._tail + data
-        self._tail = tail = tail[-cyc.length :]
-        if len(tail) == cyc.length and tail.startswith(cyc.head) and tail.endswith(b"\r\n"):
-            self._wake()
-        elif self._hold is None and not self._due:
+        # a last-station record that ends in these bytes completes a cycle, wherever it
+        # lies: a USB adapter may hand it over with the start of the next cycle behind it
+        old = self._tail
+        buf = old + data
+        L = cyc.length
+        self._tail = buf[-(L - 1) :]
+        p = buf.find(cyc.head, max(0, len(old) - L + 1))
+        while 0 <= p <= len(buf) - L:
+            if buf[p + L - 2 : p + L] == b"\r\n":
+                self._wake()
+                return
+            p = buf.find(cyc.head, p + 1)
+        if self._hold is None and not self._due:
             self._hold = self.loop.call_later(cyc.hold_s, self._wake)
 
     def _wake(self) -> None:
