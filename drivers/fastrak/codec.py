@@ -537,8 +537,18 @@ class _Reads:
             self._new = []
         return self._table
 
+    def rows(self) -> Sequence[tuple[float, float, float]]:
+        """The reads as ``(start, end, t)`` tuples (without numpy while they are few)."""
+        if not len(self._table):
+            return self._new
+        out: list[tuple[float, float, float]] = self.table().tolist()
+        return out
+
     def drop_before(self, offset: int) -> None:
         """Forget the reads that ended before stream ``offset``."""
+        if not len(self._table):  # a few reads, as live: no array made
+            self._new = [r for r in self._new if r[1] > offset]
+            return
         tab = self.table()
         if not len(tab) or tab[0, 1] > offset:
             return
@@ -1032,7 +1042,7 @@ class Decoder:
         out: list[Record] = []
         if found:
             base = self._base
-            reads = self._chunks.table().tolist() if self._chunks else None
+            reads = self._chunks.rows() if self._chunks else None
             times: list[float | None] = []
             bt = self.byte_time
             last = self._last_t
@@ -1050,7 +1060,7 @@ class Decoder:
                 else:
                     times.append(None)  # its read came without a time
             stats = self.stats
-            for (p, lay, m), t in zip(found, times, strict=True):
+            for (p, lay, m), when in zip(found, times, strict=True):
                 err = data[p + 2]
                 out.append(
                     Record(
@@ -1059,7 +1069,7 @@ class Decoder:
                         tuple(map(float, m.groups())),
                         lay.fmt,
                         data[p : p + lay.length],
-                        t,
+                        when,
                         base + p,
                     )
                 )

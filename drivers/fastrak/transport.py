@@ -838,7 +838,7 @@ class _AsyncPort(asyncio.Protocol):
     read would wake four times per frame, although nothing downstream can use a frame
     before its last record.
     Bytes that do not complete a cycle (a record lost on the line, a receiver switched off)
-    are handed over after ``hold_s`` at the latest.
+    are handed over at most ``hold_s`` after the read began waiting.
     """
 
     def __init__(self, ser: Any, clock: Clock, loop: asyncio.AbstractEventLoop) -> None:
@@ -853,7 +853,6 @@ class _AsyncPort(asyncio.Protocol):
         self._tail = b""  # the last bytes received, one short of a record
         self._due = False  # what is buffered should be handed over now
         self._waiter: asyncio.Future[None] | None = None
-        self._hold: asyncio.TimerHandle | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
 
@@ -926,21 +925,20 @@ class _AsyncPort(asyncio.Protocol):
                 self._wake()
                 return
             p = buf.find(cyc.head, p + 1)
-        if self._hold is None and not self._due:
-            self._hold = self.loop.call_later(cyc.hold_s, self._wake)
 
     def _wake(self) -> None:
         self._due = True
-        if self._hold is not None:
-            self._hold.cancel()
-            self._hold = None
         w = self._waiter
         if w is not None and not w.done():
             w.set_result(None)
 
     async def read(self, wait_s: float) -> list[tuple[float, bytes]]:
-        """What has come, once it is due (see the class) or after ``wait_s``."""
+        """What has come, once it is due (see the class) or after ``wait_s``; while
+        streaming, after ``hold_s`` at the latest (one timer a read: the wait's)."""
         if not self._due and self.error is None:
+            cyc = self.cycle
+            if cyc is not None and cyc.hold_s < wait_s:
+                wait_s = cyc.hold_s
             waiter = self._waiter = self.loop.create_future()
             timer = self.loop.call_later(wait_s, _resolve, waiter)
             try:
@@ -949,9 +947,6 @@ class _AsyncPort(asyncio.Protocol):
                 timer.cancel()
                 self._waiter = None
         self._due = False
-        if self._hold is not None:
-            self._hold.cancel()
-            self._hold = None
         out, self.chunks = self.chunks, []
         if not out and self.error is not None:
             raise PortError(f"port lost: {self.error}")
