@@ -164,22 +164,17 @@ def test_damage_never_yields_shifted_records(stream: Damaged, cuts: list[int]) -
             assert i in rec, f"intact binary record {i} lost"
 
 
-@SETTINGS
-@given(
-    which=st.sampled_from(LISTS),
-    seed=st.integers(0, 2**32 - 1),
-    edits=st.lists(
-        st.tuples(st.integers(0, 300), st.sampled_from(list(b" -0123456789.\r\nE+x\x00"))),
-        max_size=6,
-    ),
+EDITS = st.lists(
+    st.tuples(st.integers(0, 300), st.sampled_from(list(b" -0123456789.\r\nE+x\x00"))),
+    max_size=6,
 )
-def test_bulk_and_single_candidate_checks_agree(
-    which: tuple[Format, str], seed: int, edits: list[tuple[int, int]]
-) -> None:
-    # runs of records are validated in bulk with lookup tables, single candidates column by
-    # column (for the rejection reason): both must accept exactly the same records
-    from fastrak.codec import _Layout
 
+
+def _edited_records(
+    which: tuple[Format, str], seed: int, edits: list[tuple[int, int]]
+) -> tuple[RecordFormat, np.ndarray]:
+    """Eight valid station-1 records of ``which`` as ``(8, L)`` uint8 rows, with bytes
+    overwritten at ``edits`` (position in the block, new byte)."""
     fmt, ol = which
     rf = RecordFormat(OutputList.parse(ol), fmt, Units.CM)
     rng = np.random.default_rng(seed)
@@ -188,6 +183,19 @@ def test_bulk_and_single_candidate_checks_agree(
     )
     for pos, byte in edits:
         rows[pos % 8, (pos // 8) % rf.length] = byte
+    return rf, rows
+
+
+@SETTINGS
+@given(which=st.sampled_from(LISTS), seed=st.integers(0, 2**32 - 1), edits=EDITS)
+def test_bulk_and_single_candidate_checks_agree(
+    which: tuple[Format, str], seed: int, edits: list[tuple[int, int]]
+) -> None:
+    # runs of records are validated in bulk with lookup tables, single candidates column by
+    # column (for the rejection reason): both must accept exactly the same records
+    from fastrak.codec import _Layout
+
+    rf, rows = _edited_records(which, seed, edits)
     lay = _Layout((1,), rf)
     fast, _ = lay.check(rows)
     exact = np.array([lay.check(r[None, :], precise=True)[0][0] for r in rows])
@@ -196,14 +204,7 @@ def test_bulk_and_single_candidate_checks_agree(
 
 
 @SETTINGS
-@given(
-    which=st.sampled_from(SHORT_LISTS),
-    seed=st.integers(0, 2**32 - 1),
-    edits=st.lists(
-        st.tuples(st.integers(0, 300), st.sampled_from(list(b" -0123456789.\r\nE+x\x00"))),
-        max_size=6,
-    ),
-)
+@given(which=st.sampled_from(SHORT_LISTS), seed=st.integers(0, 2**32 - 1), edits=EDITS)
 def test_the_short_read_parser_accepts_exactly_what_the_checks_accept(
     which: tuple[Format, str], seed: int, edits: list[tuple[int, int]]
 ) -> None:
@@ -211,14 +212,7 @@ def test_the_short_read_parser_accepts_exactly_what_the_checks_accept(
     # same records as the vectorised checks, with the same values to the last bit
     from fastrak.codec import _Layout
 
-    fmt, ol = which
-    rf = RecordFormat(OutputList.parse(ol), fmt, Units.CM)
-    rng = np.random.default_rng(seed)
-    rows = np.array(
-        [np.frombuffer(encode_record(1, _values(rf, rng), rf), np.uint8) for _ in range(8)]
-    )
-    for pos, byte in edits:
-        rows[pos % 8, (pos // 8) % rf.length] = byte
+    rf, rows = _edited_records(which, seed, edits)
     lay = _Layout((1,), rf)
     assert lay.scalar is not None
     fail, vals = lay.check(rows, precise=True)
