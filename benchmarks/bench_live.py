@@ -9,7 +9,9 @@ tick), framed, and read by the event loop. The emulators run in one process (one
 all the ports, :func:`farm`) on the other cores, with the broker and a subscriber; the
 daemon runs alone on core 0. Figures: the daemon's CPU per tracker in the steady state
 (after every tracker has streamed for a while), what it implies per core, the frames it
-counted against those the devices sent, and the segments the subscriber received.
+counted against those the devices sent, and the segments the subscriber received; and
+(:func:`live_latency`) the latency from the emulator's write of the last byte of the
+record that closed a segment to a subscriber's receipt, through the same path.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from fastrak.clock import SystemClock
 from fastrak.emulator import EmulatorConfig, FastrakDevice
 from streamprim.cli.emulate import corpus_motion
 n, links, stimuli = int(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
+wlog = [] if len(sys.argv) > 4 else None  # (port, time after the write, bytes) of each write
 clock = SystemClock()
 motions = {s: corpus_motion(s, 4, 0, range(1, stimuli + 1)) for s in (1, 2)}
 devs, fds = [], []
@@ -41,8 +44,10 @@ for i in range(n):
     tty.setraw(s)
     os.set_blocking(m, False)
     (links / f"e{i}").symlink_to(os.ttyname(s))
+    # each device powered up a different 1.37 s earlier: the same subject's devices are
+    # at different points of the motion (and of the 1/120 s tick), as separate arms are
     devs.append(FastrakDevice(motions[1 + i % 2], EmulatorConfig(reset_time_s=0.5),
-                              start=clock.now()))
+                              start=clock.now() - 1.37 * i))
     fds.append((m, s))
     sel.register(m, selectors.EVENT_READ, i)
 stop = []
@@ -61,7 +66,9 @@ while not stop:
         out = devs[i].advance(now)
         if out:
             try:
-                os.write(fds[i][0], out)
+                k = os.write(fds[i][0], out)
+                if wlog is not None:
+                    wlog.append((i, clock.now(), out[:k]))
             except BlockingIOError:
                 pass  # nobody reads yet: lost, as on a real line
         sched[i] = devs[i].next_event(now)
@@ -78,6 +85,8 @@ while not stop:
             devs[i].receive(data, t)
             sched[i] = devs[i].next_event(t)
             heapq.heappush(heap, (sched[i], i))
+if wlog is not None:
+    Path(sys.argv[4]).write_text("".join(f"{i} {t!r} {b.hex()}\n" for i, t, b in wlog))
 print("sent", " ".join(str(d.records_sent) for d in devs), flush=True)
 """
 
@@ -191,6 +200,157 @@ def live_capacity(n: int, seconds: float = 40.0, warmup_s: float = 15.0) -> dict
     }
 
 
+_Key = tuple[int, int, float, float, float]  # port, station, x, y, z (cm)
+
+
+def _record_ends(log: Path) -> dict[_Key, list[float]]:
+    """From the emulators' write log: each ASCII ``2,1`` record (its port, station and cm
+    values, as the decoder reads them) -> the times of the writes that carried its last
+    byte."""
+    ends: dict[_Key, list[float]] = {}
+    pending: dict[int, bytes] = {}
+    for line in log.read_text().splitlines():
+        i_s, t_s, hexed = line.split()
+        i = int(i_s)
+        buf = pending.get(i, b"") + bytes.fromhex(hexed)
+        *done, pending[i] = buf.split(b"\r\n")
+        for rec in done:
+            if len(rec) == 24 and rec[:1] == b"0":
+                v = (float(rec[3:10]), float(rec[10:17]), float(rec[17:24]))
+                ends.setdefault((i, rec[1] - 0x30, *v), []).append(float(t_s))
+    return ends
+
+
+def live_latency(trackers: int = 4, seconds: float = 60.0, skip_s: float = 5.0) -> dict[str, Any]:
+    """``trackers`` emulated FASTRAKs on pseudo-terminals, read by the daemon's own path
+    (``serve`` with a :class:`~streamprim.service.sources.LiveSource` each, as ``streamprim
+    run`` does) on core 0; the emulators, the broker and a subscriber on the others.
+    Latency from the emulator's write of the last byte of the record that closed a segment
+    (the last record of the chunk whose step closed it) to the subscriber's receipt, ms;
+    the segments of the first ``skip_s`` are left out (connecting, the first frames), and
+    so are those finished at the stop (counted)."""
+    import asyncio
+    import contextlib
+
+    from benchmarks._timing import percentiles
+    from streamprim.kinematics.calibration import Calibration
+    from streamprim.publish.broker import BrokerSettings
+    from streamprim.publish.publisher import PublisherSettings
+    from streamprim.service.daemon import TrackerJob, serve
+    from streamprim.service.listeners import PublisherListener
+    from streamprim.service.pipeline import Listener, TrackerPipeline, load_model
+    from streamprim.service.sources import LiveSource, StationChunk
+
+    cpus = set(os.sched_getaffinity(0))
+    others = (cpus - {0}) or None
+    work = Path(tempfile.mkdtemp(prefix="bench-live-lat-"))
+    stimuli = 6
+    calib = {s: Calibration.load(p) for s, p in _calibrations(work, stimuli).items()}
+    model = load_model("default")
+    wlog = work / "writes.txt"
+    closing: dict[tuple[str, int], tuple[_Key, float]] = {}
+    arrived: dict[tuple[str, int], float] = {}  # when the source handed the chunk over
+
+    class Probe(Listener):
+        """Keeps the chunk being processed (its last record closes what the step closes)."""
+
+        def __init__(self) -> None:
+            self.chunk: StationChunk | None = None
+
+        def on_samples(self, chunk: StationChunk) -> None:
+            self.chunk = chunk
+
+    with mosquitto(others) as url:
+        farm = subprocess.Popen(
+            [sys.executable, "-c", _FARM, str(trackers), str(work), str(stimuli), str(wlog)],
+            stdout=subprocess.PIPE,
+            text=True,
+            preexec_fn=_on_cpus(others),
+        )
+        assert farm.stdout is not None
+        if farm.stdout.readline().strip() != "ready":
+            raise RuntimeError("the emulators did not start")
+        sub = _SubscriberProcess(url, "+", others)
+        jobs = []
+        for i in range(trackers):
+            tid = f"lat{i}"
+            pipe = TrackerPipeline(tid, model, calibration=calib[1 + i % 2])
+            probe = Probe()
+
+            def on_closed(seg: Any, msg: Any, i: int = i, tid: str = tid, probe: Probe = probe):
+                c = probe.chunk
+                assert c is not None
+                x, y, z = (float(v) for v in c.xyz[-1])
+                closing[(tid, msg.seq)] = ((i, int(c.station[-1]), x, y, z), time.perf_counter())
+                arrived[(tid, msg.seq)] = c.arrived
+
+            pipe.on_closed = on_closed
+            pub = PublisherListener(
+                BrokerSettings.from_url(url),
+                PublisherSettings(),
+                pipe.counters,
+                require_connection=True,
+            )
+            src = LiveSource(str(work / f"e{i}"), tracker=tid)
+            jobs.append(TrackerJob(src, pipe, [probe, pub]))
+
+        stopped: list[float] = []
+
+        def stop_now(stop: asyncio.Event) -> None:
+            stopped.append(time.perf_counter())
+            stop.set()
+
+        async def main() -> None:
+            stop = asyncio.Event()
+            asyncio.get_running_loop().call_later(seconds, stop_now, stop)
+            await serve(jobs, stop)
+
+        old = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {0})
+        t0 = time.perf_counter()
+        try:
+            asyncio.run(main())
+        finally:
+            os.sched_setaffinity(0, old)
+        sub.wait_for(len(closing), 20)
+        farm.terminate()
+        farm.communicate(timeout=30)
+        sub.close()
+    ends = _record_ends(wlog)
+    lat, proc, read, at_stop, unmatched = [], [], [], [], 0
+    for k, (key, closed) in closing.items():
+        got = sub.received.get(k)
+        written = [t for t in ends.get(key, []) if t <= closed]
+        if got is None or not written:
+            unmatched += 1
+            continue
+        if closed - t0 < skip_s:
+            continue
+        if stopped and closed >= stopped[0]:
+            # the segment in progress, finished at the stop: its closing record is the
+            # last one read, maybe long before (the capacity figures leave these out too)
+            at_stop.append((got - written[-1]) * 1e3)
+            continue
+        lat.append((got - written[-1]) * 1e3)
+        proc.append((closed - written[-1]) * 1e3)
+        read.append((arrived[k] - written[-1]) * 1e3)
+    with contextlib.suppress(OSError):
+        wlog.unlink()
+    return {
+        "trackers": trackers,
+        "segments": len(closing),
+        "measured": len(lat),
+        "unmatched": unmatched,
+        "latency_ms": percentiles(lat, (50, 90, 99)),
+        "to_classified_ms": percentiles(proc, (50, 99)),
+        "to_read_ms": percentiles(read, (50, 99)),
+        "slowest_ms": sorted(lat)[-5:],
+        "slowest_read_ms": sorted(read)[-5:],
+        "finished_at_stop": len(at_stop),
+        "loadavg_1min": os.getloadavg()[0],
+    }
+
+
 def bench_service_live(quick: bool, out: Path) -> dict[str, Any]:
     from benchmarks._data import begin, pick
 
@@ -202,6 +362,8 @@ def bench_service_live(quick: bool, out: Path) -> dict[str, Any]:
     kept = [r for r in rows if r["emulators_kept_up"]] or rows
     top = kept[-1]
     per_core = top["trackers_per_core_from_cpu"]
+    lat = live_latency(pick(2, 2, 4), seconds=pick(12.0, 30.0, 90.0), skip_s=pick(3.0, 5.0, 5.0))
+    q = lat["latency_ms"]
     return {
         "summary": (
             "the live daemon (`streamprim run`) reading emulated FASTRAKs on pseudo-terminals, "
@@ -214,6 +376,14 @@ def bench_service_live(quick: bool, out: Path) -> dict[str, Any]:
             + (
                 f"; at {top['trackers']} their CPU says {per_core:.0f} fill one core"
                 if per_core
+                else ""
+            )
+            + (
+                f". Latency with {lat['trackers']} trackers, from the emulator's write of the "
+                f"last byte of a segment's closing record to the subscriber: p50 "
+                f"{q['p50']:.1f} ms, p90 {q['p90']:.1f} ms, p99 {q['p99']:.1f} ms "
+                f"({lat['measured']} segments)"
+                if lat["measured"]
                 else ""
             )
         ),
@@ -231,6 +401,7 @@ def bench_service_live(quick: bool, out: Path) -> dict[str, Any]:
             for r in rows
         ],
         "rows": rows,
+        "latency": lat,
     }
 
 
