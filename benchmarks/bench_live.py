@@ -117,6 +117,24 @@ def _calibrations(work: Path, stimuli: int) -> dict[int, Path]:
     return out
 
 
+def _start_farm(
+    n: int, work: Path, stimuli: int, cpus: set[int] | None, wlog: Path | None = None
+) -> subprocess.Popen[str]:
+    """The emulator process (:data:`_FARM`) with ``n`` ports ``work/e<i>``, once they are up;
+    with ``wlog``, it writes every write's time and bytes there when it stops."""
+    farm = subprocess.Popen(
+        [sys.executable, "-c", _FARM, str(n), str(work), str(stimuli)]
+        + ([] if wlog is None else [str(wlog)]),
+        stdout=subprocess.PIPE,
+        text=True,
+        preexec_fn=_on_cpus(cpus),
+    )
+    assert farm.stdout is not None
+    if farm.stdout.readline().strip() != "ready":
+        raise RuntimeError("the emulators did not start")
+    return farm
+
+
 def _cpu_s(pid: int) -> tuple[float, float]:
     """User and system CPU seconds of process ``pid`` so far."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -133,15 +151,7 @@ def live_capacity(n: int, seconds: float = 40.0, warmup_s: float = 15.0) -> dict
     stimuli = 6
     calib = _calibrations(work, stimuli)
     with mosquitto(others) as url:
-        farm = subprocess.Popen(
-            [sys.executable, "-c", _FARM, str(n), str(work), str(stimuli)],
-            stdout=subprocess.PIPE,
-            text=True,
-            preexec_fn=_on_cpus(others),
-        )
-        assert farm.stdout is not None
-        if farm.stdout.readline().strip() != "ready":
-            raise RuntimeError("the emulators did not start")
+        farm = _start_farm(n, work, stimuli, others)
         cfg = work / "live.toml"
         lines = [f'[broker]\nurl = "{url}"\n[publish]\nstatus_interval_s = 30.0\n']
         for i in range(n):
@@ -261,15 +271,7 @@ def live_latency(trackers: int = 4, seconds: float = 60.0, skip_s: float = 5.0) 
             self.chunk = chunk
 
     with mosquitto(others) as url:
-        farm = subprocess.Popen(
-            [sys.executable, "-c", _FARM, str(trackers), str(work), str(stimuli), str(wlog)],
-            stdout=subprocess.PIPE,
-            text=True,
-            preexec_fn=_on_cpus(others),
-        )
-        assert farm.stdout is not None
-        if farm.stdout.readline().strip() != "ready":
-            raise RuntimeError("the emulators did not start")
+        farm = _start_farm(trackers, work, stimuli, others, wlog)
         sub = _SubscriberProcess(url, "+", others)
         jobs = []
         for i in range(trackers):
