@@ -6,7 +6,7 @@ as arrays: it measures the pipeline and the publisher, not the serial path. Here
 through the same transport, decoder and live source as with a device: every record is
 written by an emulated device at the device's 120 Hz measurement cycle (one receiver per
 tick), framed, and read by the event loop. The emulators run in one process (one loop over
-all the ports, :func:`farm`) on the other cores, with the broker and a subscriber; the
+all the ports, :data:`_FARM`) on the other cores, with the broker and a subscriber; the
 daemon runs alone on core 0. Figures: the daemon's CPU per tracker in the steady state
 (after every tracker has streamed for a while), what it implies per core, the frames it
 counted against those the devices sent, and the segments the subscriber received; and
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -184,6 +185,7 @@ def live_capacity(n: int, seconds: float = 40.0, warmup_s: float = 15.0) -> dict
             sent_line = farm.communicate(timeout=30)[0].split()
             sub.close()
     text = log.read_text()
+    shutil.rmtree(work, ignore_errors=True)
     frames = [int(x) for x in re.findall(r"done: (\d+) frames", text)]
     sent = [int(x) for x in sent_line[1:]] if sent_line[:1] == ["sent"] else []
     user, system = (c1[0] - c0[0]) / (w1 - w0), (c1[1] - c0[1]) / (w1 - w0)
@@ -240,7 +242,6 @@ def live_latency(trackers: int = 4, seconds: float = 60.0, skip_s: float = 5.0) 
     the segments of the first ``skip_s`` are left out (connecting, the first frames), and
     so are those finished at the stop (counted)."""
     import asyncio
-    import contextlib
 
     from benchmarks._timing import percentiles
     from streamprim.kinematics.calibration import Calibration
@@ -336,8 +337,7 @@ def live_latency(trackers: int = 4, seconds: float = 60.0, skip_s: float = 5.0) 
         lat.append((got - written[-1]) * 1e3)
         proc.append((closed - written[-1]) * 1e3)
         read.append((arrived[k] - written[-1]) * 1e3)
-    with contextlib.suppress(OSError):
-        wlog.unlink()
+    shutil.rmtree(work, ignore_errors=True)
     return {
         "trackers": trackers,
         "segments": len(closing),
