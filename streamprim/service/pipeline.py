@@ -252,13 +252,17 @@ class TrackerPipeline:
         return out
 
     def _assemble(self, chunk: StationChunk) -> Any:
+        assembled = self.frames.push(chunk.t, chunk.station, chunk.xyz, chunk.orientation)
+        self._count(chunk, len(assembled.frames), len(assembled.incomplete))
+        return assembled
+
+    def _count(self, chunk: StationChunk, frames: int, incomplete: int = 0) -> None:
+        """Count a chunk taken in: its samples and serial faults, the frames it completed."""
         c = self.counters
         c.samples += len(chunk)
         c.serial_faults += chunk.faults
-        assembled = self.frames.push(chunk.t, chunk.station, chunk.xyz, chunk.orientation)
-        c.incomplete_frames += len(assembled.incomplete)
-        c.frames += len(assembled.frames)
-        return assembled
+        c.incomplete_frames += incomplete
+        c.frames += frames
 
     def _ik_failed(self, exc: KinematicsError) -> None:
         # e.g. the arm did not move enough to calibrate: start calibrating afresh rather
@@ -509,10 +513,7 @@ def _live_rows(
         if not taken[j]:
             slow.append(i)
             continue
-        c, k = chunks[i], pipes[i].counters
-        k.samples += 4
-        k.serial_faults += c.faults
-        k.frames += 1
+        pipes[i]._count(chunks[i], 1)
         live.append(i)
     if not live:
         return sorted(slow), None
