@@ -177,6 +177,7 @@ def _start_mosquitto(binary: str, port: int, workdir: Path) -> tuple[subprocess.
     conf = workdir / "mosquitto.conf"
     conf.write_text(
         f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
+        "set_tcp_nodelay true\n"
         f"log_dest file {workdir / 'mosquitto.log'}\n"
     )
     head = subprocess.run([binary, "-h"], capture_output=True, text=True, check=False).stdout
