@@ -52,14 +52,18 @@ def _on_cpus(cpus: set[int] | None) -> Any:
 
 @contextlib.contextmanager
 def mosquitto(cpus: set[int] | None = None) -> Iterator[str]:
-    """A throw-away Mosquitto on a free loopback port (on ``cpus``); yields its URL."""
+    """A throw-away Mosquitto on a free loopback port (on ``cpus``); yields its URL.
+
+    Configured as ``docker/mosquitto.conf`` configures a lab's broker for latency:
+    ``set_tcp_nodelay true`` (without it the subscriber's segments of ~20 ms of stream came
+    17-41 ms late at every keepalive ping: ``docs/messages.md``)."""
     binary = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
     work = Path(tempfile.mkdtemp(prefix="bench-mosquitto-"))
     port = _free_port()
     conf = work / "mosquitto.conf"
     conf.write_text(
         f"listener {port} 127.0.0.1\nallow_anonymous true\nmax_queued_messages 100000\n"
-        "max_connections -1\n"
+        "max_connections -1\nset_tcp_nodelay true\n"
     )
     proc = subprocess.Popen(
         [binary, "-c", str(conf)],
@@ -779,6 +783,17 @@ def capacity(
             )
         batcher = StepBatcher()
         ticker = _Ticker(tick_s) if tick_s else None
+        # the collector's pauses (start, seconds, generation), to tell them in the tail
+        pauses = array.array("d")
+        gc_start = [0.0]
+
+        def on_gc(phase: str, info: dict[str, int]) -> None:
+            if phase == "start":
+                gc_start[0] = time.perf_counter()
+            else:
+                pauses.extend(
+                    (gc_start[0], time.perf_counter() - gc_start[0], info["generation"])
+                )
 
         async def run_all() -> None:
             done = asyncio.Event()
@@ -792,7 +807,11 @@ def capacity(
 
         t_start = time.perf_counter()
         cpu0 = time.process_time()
-        asyncio.run(run_all())
+        gc.callbacks.append(on_gc)
+        try:
+            asyncio.run(run_all())
+        finally:
+            gc.callbacks.remove(on_gc)
         cpu = time.process_time() - cpu0
         wall = time.perf_counter() - t_start
         t_end, cpu_end = time.perf_counter(), time.process_time()
@@ -831,6 +850,21 @@ def capacity(
         (sub.received[k] - t) * 1e3 for k, t in arrived.items() if k in sub.received and t > until
     ]
     warm = [x for due, x in zip(late_due, late_by, strict=True) if steady_due(due)]
+    steady_pauses = [
+        (pauses[i + 1] * 1e3, int(pauses[i + 2]))
+        for i in range(0, len(pauses), 3)
+        if cut < pauses[i] <= until
+    ]
+    # the slowest segments of the steady state: latency and its pipeline part (ms), and
+    # when (seconds into the steady state)
+    worst = sorted(
+        (
+            ((sub.received[k] - t) * 1e3, (closed_at[k] - t) * 1e3, t - cut)
+            for k, t in arrived.items()
+            if k in sub.received and steady_due(t)
+        ),
+        reverse=True,
+    )[:10]
     late = sum(1 for x in warm if x > 1 / 30) / max(1, len(warm))
     startup = [
         (sub.received[k] - t) * 1e3 for k, t in arrived.items() if k in sub.received and t <= cut
@@ -863,6 +897,7 @@ def capacity(
         "core_fraction_per_tracker": steady_frac,
         "trackers_per_core_from_cpu": 1.0 / steady_frac if steady_frac > 0 else float("nan"),
         "steady_s": max(0.0, until - cut),
+        "steady_window": [cut, until],  # on time.perf_counter
         "shutdown_latency_ms_max": max(shutdown, default=float("nan")),
         "shutdown_segments": len(shutdown),
         "mem_per_tracker_mib": max(0, rss1 - rss0) / 1024 / trackers,
@@ -871,6 +906,16 @@ def capacity(
         "largest_batch": batcher.largest,
         "tick_s": tick_s,
         "wakes_per_s": (ticker.wakes / wall) if ticker is not None else None,
+        # the garbage collector's pauses in the steady state, per generation
+        "gc_steady": {
+            str(g): {
+                "n": sum(1 for _, gg in steady_pauses if gg == g),
+                "max_ms": max((ms for ms, gg in steady_pauses if gg == g), default=0.0),
+                "total_ms": sum(ms for ms, gg in steady_pauses if gg == g),
+            }
+            for g in (0, 1, 2)
+        },
+        "worst_ms_at_s": [[round(ms, 2), round(pm, 2), round(at, 2)] for ms, pm, at in worst],
     }
 
 
