@@ -18,6 +18,8 @@ import array
 import asyncio
 import contextlib
 import gc
+import heapq
+import math
 import os
 import shutil
 import socket
@@ -597,46 +599,59 @@ def _shifted(items: list[Any], seconds: float, i: int, n: int) -> Any:
 
 
 class _Ticker:
-    """One wake-up of the event loop for all trackers' frames due within ``tick_s``.
+    """One wake-up of the event loop for all trackers' frames due since the last one.
 
-    A daemon reading many serial ports wakes once for every port that has data (one
-    ``epoll``); a source that sleeps on its own timer per frame instead costs a wake-up per
-    frame per tracker (on this VM ~0.2 ms of CPU each: that alone would cap one core at a
-    few dozen trackers). The capacity figure uses this shared tick, as the ports would."""
+    A daemon reading many serial ports wakes once for every batch of ports that have data
+    (one ``epoll``); a source that sleeps on its own timer per frame instead costs a timer
+    and a wake-up per frame per tracker (on this VM ~0.2 ms of CPU each: that alone would
+    cap one core at a few dozen trackers). The capacity figure uses this shared tick, as
+    the ports would: one loop timer, set for the earliest frame due, releases every frame
+    due by then, never one before its time, and the wake-ups are at least ``tick_s``
+    apart (frames due in between wait for the next: at most ``tick_s`` late, counted in the
+    latency, where a loop woken by the ports themselves would take each at once)."""
 
     def __init__(self, tick_s: float) -> None:
-        import heapq
-
         self.tick_s = tick_s
         self._heap: list[tuple[float, int, asyncio.Future[None]]] = []
         self._n = 0
-        self._wake: asyncio.Event | None = None
-        self._push = heapq.heappush
-        self._pop = heapq.heappop
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_at = math.inf  # perf_counter time the timer is set for
+        self._last_wake = -math.inf
         self.wakes = 0
 
     async def until(self, due: float) -> None:
+        """Return at the first wake-up at or after ``due`` (``time.perf_counter``)."""
         loop = asyncio.get_running_loop()
         fut: asyncio.Future[None] = loop.create_future()
         self._n += 1
-        self._push(self._heap, (due, self._n, fut))
-        if self._wake is not None:
-            self._wake.set()
+        heapq.heappush(self._heap, (due, self._n, fut))
+        self._arm(loop)
         await fut
 
-    async def run(self, stop: asyncio.Event) -> None:
-        self._wake = asyncio.Event()
-        while not stop.is_set():
-            now = time.perf_counter()
-            while self._heap and self._heap[0][0] <= now + self.tick_s / 2:
-                fut = self._pop(self._heap)[2]
+    def _arm(self, loop: asyncio.AbstractEventLoop) -> None:
+        if not self._heap:
+            return
+        at = max(self._heap[0][0], self._last_wake + self.tick_s)
+        if at >= self._timer_at:
+            return
+        if self._timer is not None:
+            self._timer.cancel()
+        self._timer_at = at
+        # the loop's clock is time.monotonic; perf_counter is CLOCK_MONOTONIC too on Linux,
+        # but only the difference is relied on
+        self._timer = loop.call_at(loop.time() + (at - time.perf_counter()), self._wake, loop)
+
+    def _wake(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._timer, self._timer_at = None, math.inf
+        now = time.perf_counter()
+        if self._heap and self._heap[0][0] <= now:
+            self.wakes += 1
+            self._last_wake = now
+            while self._heap and self._heap[0][0] <= now:
+                fut = heapq.heappop(self._heap)[2]
                 if not fut.done():
                     fut.set_result(None)
-            self._wake.clear()
-            delay = max(self.tick_s, self._heap[0][0] - now) if self._heap else 1.0
-            self.wakes += 1
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._wake.wait(), delay)
+        self._arm(loop)
 
 
 SHUTDOWN_MARGIN_S = 1.0
@@ -791,19 +806,10 @@ def capacity(
             if phase == "start":
                 gc_start[0] = time.perf_counter()
             else:
-                pauses.extend(
-                    (gc_start[0], time.perf_counter() - gc_start[0], info["generation"])
-                )
+                pauses.extend((gc_start[0], time.perf_counter() - gc_start[0], info["generation"]))
 
         async def run_all() -> None:
-            done = asyncio.Event()
-            tick_task = asyncio.create_task(ticker.run(done)) if ticker is not None else None
-            try:
-                await serve(jobs, asyncio.Event(), batcher)
-            finally:
-                done.set()
-                if tick_task is not None:
-                    await tick_task
+            await serve(jobs, asyncio.Event(), batcher)
 
         t_start = time.perf_counter()
         cpu0 = time.process_time()
@@ -1048,8 +1054,10 @@ def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
     # quick: one size, so that the suite's --quick run stays under two minutes; full: up to
     # the size where the core no longer keeps up (more than 5 % of the frames late)
     sizes = pick((2,), (8,), (5, 10, 20, 30, 50, 100, 200))
+    # full: the largest size three times, since one run's p99 on a shared VM is noisy
+    repeats = pick(1, 1, 3)
     rows = []
-    for n in sizes:
+    for n in [*sizes[:-1], *[sizes[-1]] * repeats]:
         r = capacity(n, seconds=pick(16.0, 30.0, 45.0), warmup_s=pick(6.0, 8.0, 12.0))
         rows.append(
             {
@@ -1068,7 +1076,13 @@ def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
         )
         if r["frames_late_fraction"] > 0.05:
             break
-    ok = [row["trackers"] for row in rows if row["p99_ms"] <= 10.0]
+    # a size passes when every run of it did
+    ok = [
+        n
+        for n in {row["trackers"] for row in rows}
+        if all(row["p99_ms"] <= 10.0 for row in rows if row["trackers"] == n)
+    ]
+    largest = [row["p99_ms"] for row in rows if row["trackers"] == rows[-1]["trackers"]]
     # sustained: the core keeps up (at most 1 % of the frames more than a frame period late)
     kept = [row for row in rows if row["late_frames"] <= 0.01] or rows[:1]
     top = max(kept, key=lambda row: row["trackers"])
@@ -1080,6 +1094,13 @@ def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
             f"(at most 1 % of frames late) with p50 {top['p50_ms']:.1f} ms, p99 "
             f"{top['p99_ms']:.1f} ms; their CPU per tracker says {per_core:.0f} trackers fill "
             f"one core"
+            + (
+                f"; {len(largest)} runs of {rows[-1]['trackers']}: p99 "
+                + ", ".join(f"{x:.1f}" for x in largest)
+                + " ms"
+                if len(largest) > 1
+                else ""
+            )
         ),
         "trackers_per_core_from_cpu": per_core,
         "sustained_trackers": top["trackers"],
