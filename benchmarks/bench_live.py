@@ -7,11 +7,14 @@ through the same transport, decoder and live source as with a device: every reco
 written by an emulated device at the device's 120 Hz measurement cycle (one receiver per
 tick), framed, and read by the event loop. The emulators run in one process (one loop over
 all the ports, :data:`_FARM`) on the other cores, with the broker and a subscriber; the
-daemon runs alone on core 0. Figures: the daemon's CPU per tracker in the steady state
-(after every tracker has streamed for a while), what it implies per core, the frames it
-counted against those the devices sent, and the segments the subscriber received; and
-(:func:`live_latency`) the latency from the emulator's write of the last byte of the
-record that closed a segment to a subscriber's receipt, through the same path.
+daemon runs alone on core 0. A device that only streams takes a short path there
+(pre-rendered records written on its tick, the device model kept for commands), so that
+one process drives 100 ports on about a quarter of a core. Figures: the daemon's CPU per
+tracker in the steady state (after every tracker has streamed for a while), what it
+implies per core, the frames it counted against those the devices sent, and the segments
+the subscriber received; and (:func:`live_latency`) the latency from the emulator's write
+of the last byte of the record that closed a segment to a subscriber's receipt, through
+the same path, with a few trackers and (full mode) with 50 to 100.
 """
 
 from __future__ import annotations
@@ -51,6 +54,44 @@ for i in range(n):
                               start=clock.now() - 1.37 * i))
     fds.append((m, s))
     sel.register(m, selectors.EVENT_READ, i)
+# A device streaming with nothing else going on (continuous mode, its line idle, no
+# command for a quarter of a second) takes a short path: each cycle's record is written
+# whole when its last byte is due on the line, as the device model would write it, and
+# its bytes come from a cache shared by the devices of one subject. A record depends only
+# on the station, the format and the point of the looped motion, which the short path
+# takes at whole ticks (cycle number modulo the motion's length in ticks: at each loop
+# the motion jumps by less than a tick, as the device model's own loop does by its
+# fraction). The device model takes over again at the first byte the host writes.
+fast = [None] * n  # per device on the short path: (stations, format ids, byte time)
+quiet_since = [clock.now()] * n
+cache = {}
+formats = {}  # RecordFormat -> a small int, for the cache's keys
+loop_ticks = {s: max(1, round(m.duration * 120.0)) for s, m in motions.items()}
+def record(i, k, st):
+    stations, fid, _ = fast[i]
+    subject = 1 + i % 2
+    kk = k % loop_ticks[subject]
+    key = (subject, kk, st, fid[st])
+    rec = cache.get(key)
+    if rec is None:
+        d = devs[i]
+        rec = cache[key] = d._record(st, d.start + kk * d.period)
+    return rec
+def fast_due(i):
+    d = devs[i]
+    stations, _, bt = fast[i]
+    k = d._next_cycle
+    rec = record(i, k, stations[d._pointer % len(stations)])
+    return d.start + k * d.period + len(rec) * bt
+def go_fast(i, now):
+    d = devs[i]
+    if not (d.continuous and not d.suspended and not d._tx and d.active and d.connected(now)
+            and not d._mute(now) and not d._random and not d._scheduled
+            and not d._pending_record_faults and now - quiet_since[i] > 0.25):
+        return None
+    act = d.active
+    fid = {s: formats.setdefault(d.record_format(s), len(formats)) for s in act}
+    return act, fid, d.byte_time
 stop = []
 signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
 now = clock.now()
@@ -64,15 +105,27 @@ while not stop:
         t, i = heapq.heappop(heap)
         if t != sched[i]:
             continue  # superseded
-        out = devs[i].advance(now)
+        d = devs[i]
+        if fast[i] is not None:
+            stations = fast[i][0]
+            k = d._next_cycle
+            out = record(i, k, stations[d._pointer % len(stations)])
+            d._next_cycle += 1
+            d._pointer = (d._pointer + 1) % len(stations)
+            d.records_sent += 1
+            d._tx_free = t
+        else:
+            out = d.advance(now)
         if out:
             try:
-                k = os.write(fds[i][0], out)
+                w = os.write(fds[i][0], out)
                 if wlog is not None:
-                    wlog.append((i, clock.now(), out[:k]))
+                    wlog.append((i, clock.now(), out[:w]))
             except BlockingIOError:
                 pass  # nobody reads yet: lost, as on a real line
-        sched[i] = devs[i].next_event(now)
+        if fast[i] is None:
+            fast[i] = go_fast(i, now)
+        sched[i] = fast_due(i) if fast[i] is not None else d.next_event(now)
         heapq.heappush(heap, (sched[i], i))
     wait = max(0.0, min(heap[0][0] - clock.now(), 0.05)) if heap else 0.05
     for key, _ in sel.select(wait):
@@ -83,6 +136,8 @@ while not stop:
             continue
         if data:
             t = clock.now()
+            fast[i] = None
+            quiet_since[i] = t
             devs[i].receive(data, t)
             sched[i] = devs[i].next_event(t)
             heapq.heappush(heap, (sched[i], i))
@@ -203,8 +258,9 @@ def live_capacity(n: int, seconds: float = 40.0, warmup_s: float = 15.0) -> dict
         "frames_sent": sum(sent) // 4,
         "trackers_done": len(frames),
         # the emulators keep up (on the other core, with the broker and the subscriber)
-        # when the daemon counts the frames they sent and no watchdog fired: beyond ~50
-        # devices one emulator process does not, and the row measures the emulators
+        # when the daemon counts the frames they sent and no watchdog fired (with the
+        # short path, one emulator process drives 100 ports on a quarter of a core; where
+        # it does not keep up, the row measures the emulators, not the daemon)
         "watchdogs": watchdogs,
         "emulators_kept_up": watchdogs == 0 and sum(frames) >= 0.99 * (sum(sent) // 4),
         "errors": [ln for ln in text.splitlines() if " ERROR " in ln][:5],
@@ -359,13 +415,17 @@ def bench_service_live(quick: bool, out: Path) -> dict[str, Any]:
     begin(quick)
     rows = [
         live_capacity(n, seconds=pick(10.0, 30.0, 45.0), warmup_s=pick(6.0, 12.0, 20.0))
-        for n in pick((2,), (4,), (10, 20, 40))
+        for n in pick((2,), (4,), (10, 20, 40, 100))
     ]
     kept = [r for r in rows if r["emulators_kept_up"]] or rows
     top = kept[-1]
     per_core = top["trackers_per_core_from_cpu"]
     lat = live_latency(pick(2, 2, 4), seconds=pick(12.0, 30.0, 90.0), skip_s=pick(3.0, 5.0, 5.0))
     q = lat["latency_ms"]
+    # full: the latency on this path with many trackers too, up to where the core no
+    # longer keeps up
+    many = [live_latency(n, seconds=60.0, skip_s=15.0) for n in pick((), (), (50, 75, 100))]
+    passed = [r["trackers"] for r in many if r["measured"] and r["latency_ms"]["p99"] <= 10.0]
     return {
         "summary": (
             "the live daemon (`streamprim run`) reading emulated FASTRAKs on pseudo-terminals, "
@@ -388,6 +448,17 @@ def bench_service_live(quick: bool, out: Path) -> dict[str, Any]:
                 if lat["measured"]
                 else ""
             )
+            + (
+                "; with more trackers, p99 "
+                + ", ".join(
+                    f"{r['latency_ms']['p99']:.1f} ms at {r['trackers']}"
+                    for r in many
+                    if r["measured"]
+                )
+                + f" (largest that passed p99 <= 10 ms: {max(passed) if passed else 'none'})"
+                if many
+                else ""
+            )
         ),
         "table": [
             {
@@ -404,6 +475,7 @@ def bench_service_live(quick: bool, out: Path) -> dict[str, Any]:
         ],
         "rows": rows,
         "latency": lat,
+        "latency_many": many,
     }
 
 
