@@ -207,6 +207,26 @@ def test_filters_sharing_a_bank_step_together_as_each_would_alone() -> None:
         assert a.samples_seen == b.samples_seen == k
 
 
+def test_a_banked_filter_stepped_alone_gives_what_it_would_alone() -> None:
+    # a batch of one tracker (the serial path's usual case) takes the compiled row step too
+    from streamprim.stages.filter import FilterBank, process_rows
+
+    rng = np.random.default_rng(7)
+    x = np.cumsum(rng.normal(0, 3, (200, 1, 4)), axis=0)
+    alone, banked = CausalButterworth(), CausalButterworth()
+    FilterBank(4, banked.sections).adopt(banked)
+    for i in range(x.shape[0]):
+        row = np.ascontiguousarray(x[i])
+        assert process_rows([banked], row).tobytes() == alone.process(row[0]).tobytes()
+    assert alone.state is not None and banked.state is not None
+    assert alone.state.tobytes() == banked.state.tobytes()
+    bad = np.array([[1.0, np.inf, 0.0, 0.0]])
+    before = banked.state.tobytes()
+    with pytest.raises(SegmentationError, match="column 1"):
+        process_rows([banked], bad)
+    assert banked.state.tobytes() == before
+
+
 def test_a_bad_sample_among_banked_filters_names_itself_and_changes_none() -> None:
     from streamprim.stages.filter import FilterBank, process_rows
 

@@ -434,7 +434,8 @@ def push_many(
             continue
         frames[i] = assembled.frames
     slow = [i for i in slow if out[i] is None]
-    ik_out = process_many([pipes[i].ik for i in slow], [frames[i] for i in slow])
+    # (nothing left in the usual live batch: no call, it costs ~10 us even empty)
+    ik_out = process_many([pipes[i].ik for i in slow], [frames[i] for i in slow]) if slow else []
     for i, res in zip(slow, ik_out, strict=True):
         pipe = pipes[i]
         if isinstance(res, KinematicsError):

@@ -247,7 +247,7 @@ def process_rows(filters: Sequence[CausalButterworth], x: FloatArray) -> FloatAr
     """
     b = len(filters)
     bank = filters[0]._bank
-    if b > 1 and all(f._bank is bank and bank.ready[f._slot] for f in filters):
+    if all(f._bank is bank and bank.ready[f._slot] for f in filters):
         slots = np.fromiter((f._slot for f in filters), np.int64, b)
         out = np.empty_like(x)
         bad = _sosfilt_rows(bank.coef, bank.state, slots, x, out)
