@@ -218,7 +218,8 @@ def test_a_banked_filter_stepped_alone_gives_what_it_would_alone() -> None:
     for i in range(x.shape[0]):
         row = np.ascontiguousarray(x[i])
         assert process_rows([banked], row).tobytes() == alone.process(row[0]).tobytes()
-    assert alone.state is not None and banked.state is not None
+    assert alone.state is not None
+    assert banked.state is not None
     assert alone.state.tobytes() == banked.state.tobytes()
     bad = np.array([[1.0, np.inf, 0.0, 0.0]])
     before = banked.state.tobytes()
