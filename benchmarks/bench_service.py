@@ -57,15 +57,17 @@ def mosquitto(cpus: set[int] | None = None) -> Iterator[str]:
     """A throw-away Mosquitto on a free loopback port (on ``cpus``); yields its URL.
 
     Configured as ``docker/mosquitto.conf`` configures a lab's broker for latency:
-    ``set_tcp_nodelay true`` (without it the subscriber's segments of ~20 ms of stream came
-    17-41 ms late at every keepalive ping: ``docs/messages.md``)."""
+    ``set_tcp_nodelay true`` on Mosquitto 2 (without it the subscriber's segments of ~20 ms
+    of stream came 17-41 ms late at every keepalive ping: ``docs/messages.md``)."""
+    from streamprim.cli.demo import mosquitto_version, nodelay_conf
+
     binary = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
     work = Path(tempfile.mkdtemp(prefix="bench-mosquitto-"))
     port = _free_port()
     conf = work / "mosquitto.conf"
     conf.write_text(
         f"listener {port} 127.0.0.1\nallow_anonymous true\nmax_queued_messages 100000\n"
-        "max_connections -1\nset_tcp_nodelay true\n"
+        "max_connections -1\n" + nodelay_conf(mosquitto_version(binary)[1])
     )
     proc = subprocess.Popen(
         [binary, "-c", str(conf)],

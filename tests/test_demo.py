@@ -150,3 +150,24 @@ def test_demo_on_the_embedded_broker_ends_cleanly_on_ctrl_c(tmp_path: Path) -> N
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True
     assert summary["segments"] == summary["segments_published"]
+
+
+def test_the_demo_broker_sends_at_once_where_mosquitto_knows_how(tmp_path: Path) -> None:
+    # set_tcp_nodelay (Mosquitto 2.0 on) keeps a subscriber's segments from waiting ~40 ms
+    # behind a delayed ACK; an older Mosquitto refuses to start on a line it does not know
+    import shutil
+
+    from streamprim.cli.demo import mosquitto_version, nodelay_conf
+
+    assert nodelay_conf((2, 0)) == "set_tcp_nodelay true\n"
+    assert nodelay_conf((1, 6)) == ""
+    assert nodelay_conf(()) == ""
+    fake = tmp_path / "mosquitto"
+    fake.write_text("#!/bin/sh\necho 'mosquitto version 1.6.9'\necho\necho 'Usage: ...'\n")
+    fake.chmod(0o755)
+    assert mosquitto_version(str(fake)) == ("mosquitto 1.6.9", (1, 6))
+    real = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
+    if Path(real).exists():
+        line, numbers = mosquitto_version(real)
+        assert line.startswith("mosquitto ")
+        assert numbers >= (1, 0)

@@ -34,6 +34,7 @@ import contextlib
 import json
 import logging
 import math
+import re
 import shutil
 import socket
 import subprocess
@@ -173,15 +174,30 @@ def _mosquitto_binary() -> str | None:
     return found
 
 
+def mosquitto_version(binary: str) -> tuple[str, tuple[int, ...]]:
+    """What ``mosquitto -h`` says it is (``"mosquitto 2.0.11"``) and its version numbers
+    (empty when it does not say)."""
+    head = subprocess.run([binary, "-h"], capture_output=True, text=True, check=False).stdout
+    line = head.split("\n", 1)[0].replace(" version ", " ").strip() or "mosquitto"
+    m = re.search(r"(\d+)\.(\d+)", line)
+    return line, (int(m.group(1)), int(m.group(2))) if m else ()
+
+
+def nodelay_conf(version: tuple[int, ...]) -> str:
+    """The configuration line that makes Mosquitto send each packet at once
+    (``docs/messages.md``), where this version knows it (2.0 and later: an older one
+    refuses to start on an unknown line)."""
+    return "set_tcp_nodelay true\n" if version >= (2, 0) else ""
+
+
 def _start_mosquitto(binary: str, port: int, workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
+    version, numbers = mosquitto_version(binary)
     conf = workdir / "mosquitto.conf"
     conf.write_text(
         f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
-        "set_tcp_nodelay true\n"
-        f"log_dest file {workdir / 'mosquitto.log'}\n"
+        + nodelay_conf(numbers)
+        + f"log_dest file {workdir / 'mosquitto.log'}\n"
     )
-    head = subprocess.run([binary, "-h"], capture_output=True, text=True, check=False).stdout
-    version = head.split("\n", 1)[0].replace(" version ", " ").strip() or "mosquitto"
     proc = subprocess.Popen(
         [binary, "-c", str(conf)],
         stdout=subprocess.DEVNULL,
