@@ -727,9 +727,10 @@ def capacity(
         steady: list[float] = []  # [wall time the steady state starts, CPU time then]
 
         class Paced(RecordingSource):
-            def __init__(self, r: Any, phase: float) -> None:
+            def __init__(self, r: Any, phase: float, probe_rss: bool = False) -> None:
                 super().__init__(r, Pacer(1.0))
                 self.phase = phase
+                self.probe_rss = probe_rss
 
             async def chunks(self):  # type: ignore[no-untyped-def,override]
                 r = self.recording
@@ -747,7 +748,10 @@ def capacity(
                             await ticker.until(due)
                     late_due.append(due)
                     late_by.append(time.perf_counter() - due)
-                    if a == 4 * 450:  # 15 s in: every tracker calibrated and streaming
+                    if a == 4 * 450 and self.probe_rss:
+                        # 15 s in, every tracker streaming: the memory, read once (~0.1 ms
+                        # a read in this process; every tracker reading it in the same
+                        # frame period stalled the core ~25 ms, into the figures)
                         peak_rss[0] = max(peak_rss[0], _rss_kib())
                     yield StationChunk(
                         r.t[a : a + 4], r.station[a : a + 4], r.xyz[a : a + 4], arrived=due
@@ -793,6 +797,7 @@ def capacity(
                     Paced(
                         _shifted(by_subject[subject], seconds, i // len(subjects), per_subject),
                         phase=(i / trackers) / 30.0,
+                        probe_rss=i == trackers - 1,
                     ),
                     pipe,
                     [Probe(tid, pipe, cur), lst],

@@ -535,3 +535,44 @@ def test_compiled_solve_holds_sfe_through_a_singular_pose_as_numpy_does() -> Non
     assert np.array_equal(got.angles, ref.angles)
     # the held frames really are singular and held
     assert np.any(np.abs(got.angles[:, 1]) == 90.0)
+
+
+def test_banked_row_solve_holds_sfe_through_a_singular_pose_as_each_solver_alone() -> None:
+    """Two solvers in one IKBank, one frame each per call (the live service's step), one of
+    them passing straight out to the side (saa = 90, where sfe is held): every frame's
+    angles and each solver's state and held sfe are those of the solver alone."""
+    from streamprim.kinematics.inverse import IKBank, solve_rows
+
+    anth = Anthropometry.from_lengths(30.0, 26.0, 18.0)
+    n = 40
+    a = np.zeros((n, 4))
+    a[:, 0] = np.linspace(10.0, 40.0, n)
+    a[:, 1] = np.concatenate(
+        [np.linspace(60.0, 90.0, 20), np.full(10, 90.0), np.linspace(90, 70, 10)]
+    )
+    a[:, 2] = np.linspace(-20.0, 20.0, n)
+    a[:, 3] = 45.0
+    b = a.copy()
+    b[:, 1] = np.linspace(20.0, 50.0, n)  # never singular
+    calib = Calibration((0.0, 0.0, 0.0), anth)
+    sensors = [forward(x, anth).sensors for x in (a, b)]
+    t = np.arange(n) / 30.0
+    alone = [IKSolver(calib) for _ in sensors]
+    bank = IKBank()
+    banked = [IKSolver(calib, bank=bank) for _ in sensors]
+    assert [s._slot for s in banked] == [0, 1]
+    held = 0
+    for i in range(n):
+        want = [
+            sv.solve(s[i : i + 1], t[i : i + 1]).angles
+            for sv, s in zip(alone, sensors, strict=True)
+        ]
+        p = np.ascontiguousarray(np.stack([s[i] for s in sensors]))
+        got = solve_rows(banked, p, np.full(2, t[i]))
+        assert got is not None
+        assert got.tobytes() == np.concatenate(want).tobytes(), i
+        held += int(abs(got[0, 1]) == 90.0)
+        for x, y in zip(alone, banked, strict=True):
+            assert x.state_.tobytes() == y.state_.tobytes()
+            assert x.last_sfe_ == y.last_sfe_
+    assert held >= 5  # the singular frames were reached, and held

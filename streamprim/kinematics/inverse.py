@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -56,6 +56,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from streamprim.errors import KinematicsError
 from streamprim.kinematics.model import Anthropometry, forward
+from streamprim.stages.bank import SlotBank
 
 if TYPE_CHECKING:
     from streamprim.kinematics.calibration import Calibration
@@ -1044,7 +1045,56 @@ def _check_sensors(sensors_cm: ArrayLike) -> FloatArray:
     return p
 
 
-@dataclass
+_ROW_LEN = 39
+"""A solver's row for the compiled solve (see :data:`streamprim.kinematics.kernel.ROW`)."""
+
+_STATE_LEN = 20
+"""A solver's state row (see :data:`streamprim.kinematics.kernel.STATE`, plus the count)."""
+
+
+class IKBank(SlotBank):
+    """The state of several online IK stages, one slot each, in shared arrays: each
+    stage's solver (``row`` ``(slots, 39)``, ``q``, ``tracked``, ``state`` ``(slots, 20)``,
+    ``sfe`` the last sfe, NaN for none) and the stage's previous frame for station alignment
+    (``prev_pos`` ``(slots, 4, 3)``, ``prev_st`` ``(slots, 4)``, ``has_prev``). The live
+    service's trackers share one, so that one compiled call solves a frame of each
+    (:func:`solve_slots`); a solver or stage alone has a bank of its own."""
+
+    row: FloatArray
+    q: FloatArray
+    tracked: NDArray[np.bool_]
+    state: FloatArray
+    sfe: FloatArray
+    prev_pos: FloatArray
+    prev_st: FloatArray
+    has_prev: NDArray[np.bool_]
+
+    def __init__(self, size: int = 1) -> None:
+        super().__init__(
+            {
+                "row": ((_ROW_LEN,), np.float64, "zeros"),
+                "q": ((), np.float64, "zeros"),
+                "tracked": ((), np.bool_, "zeros"),
+                "state": ((_STATE_LEN,), np.float64, "zeros"),
+                "sfe": ((), np.float64, "zeros"),
+                "prev_pos": ((4, 3), np.float64, "zeros"),
+                "prev_st": ((4,), np.float64, "zeros"),
+                "has_prev": ((), np.bool_, "zeros"),
+            },
+            {},
+            size,
+        )
+
+    def adopt(self, stage: Any) -> None:
+        """Move ``stage``'s slot (a stage holding ``_bank``, ``_slot`` and maybe a
+        ``_solver`` in that slot) into this bank; the stage and its solver go on as they
+        were."""
+        super().adopt(stage)
+        solver = getattr(stage, "_solver", None)
+        if solver is not None:
+            solver._bank, solver._slot = stage._bank, stage._slot
+
+
 class IKSolver:
     """Inverse kinematics for a stream of frames, with explicit state.
 
@@ -1056,13 +1106,19 @@ class IKSolver:
     sfe (``last_sfe_``, for singular poses); each frame's filtered centre is in its result.
     Feeding frames whole, in chunks or one at a time gives identical results; so does solving
     several solvers' frames in one call (:func:`solve_many`).
+
+    The state lives in slot ``slot`` of ``bank`` (an :class:`IKBank`; by default one of the
+    solver's own), reset there.
     """
 
-    calibration: Calibration
-    state_: FloatArray = field(init=False, repr=False)
-    last_sfe_: float | None = field(init=False, repr=False)
-
-    def __post_init__(self) -> None:
+    def __init__(
+        self, calibration: Calibration, *, bank: IKBank | None = None, slot: int | None = None
+    ) -> None:
+        self.calibration = calibration
+        if bank is None:
+            bank, slot = IKBank(), None
+        self._bank = bank
+        self._slot = bank.take() if slot is None else slot
         self._geom = ArmGeometry.from_anthropometry(self.calibration.anthropometry)
         self._arm = _Arm(self._geom)
         self._body = np.asarray(self.calibration.body_rotation, dtype=np.float64)
@@ -1078,13 +1134,39 @@ class IKSolver:
         self._tracked = np.array([bool(trk.enabled)])
         self.reset()
 
+    def __repr__(self) -> str:
+        return f"IKSolver(calibration={self.calibration!r})"
+
     def reset(self) -> None:
         """Back to the state right after construction."""
         v0 = float(self.calibration.tracking.initial_sd_cm) ** 2
+        b, k = self._bank, self._slot
+        b.row[k] = self._row
+        b.q[k] = self._q[0]
+        b.tracked[k] = self._tracked[0]
         # the layout of streamprim.kinematics.kernel.STATE: one row, so that the compiled
         # solve advances it in place
-        self.state_ = np.array([v0, 0.0, 0.0, v0, 0.0, v0, *self._s0, math.nan, *([0.0] * 9), 0.0])
-        self.last_sfe_ = None
+        b.state[k] = [v0, 0.0, 0.0, v0, 0.0, v0, *self._s0, math.nan, *([0.0] * 9), 0.0]
+        b.sfe[k] = math.nan
+
+    @property
+    def state_(self) -> FloatArray:
+        """The state row (a view of the bank's; written in place by the solve)."""
+        row: FloatArray = self._bank.state[self._slot]
+        return row
+
+    @state_.setter
+    def state_(self, v: FloatArray) -> None:
+        self._bank.state[self._slot] = v
+
+    @property
+    def last_sfe_(self) -> float | None:
+        v = float(self._bank.sfe[self._slot])
+        return None if math.isnan(v) else v
+
+    @last_sfe_.setter
+    def last_sfe_(self, v: float | None) -> None:
+        self._bank.sfe[self._slot] = math.nan if v is None else v
 
     # the state's parts, by name
     @property
@@ -1268,8 +1350,15 @@ def _kernel() -> Any:
         except ImportError:  # pragma: no cover - numba is a dependency
             _KERNEL = None
         else:
+            assert (kernel.ROW, kernel.STATE + 1) == (_ROW_LEN, _STATE_LEN), "IKBank layout"
             _KERNEL = kernel
     return _KERNEL
+
+
+def compiled_solve_available() -> bool:
+    """Whether the compiled per-frame solve is in use (:func:`solve_rows` and
+    :func:`solve_slots` need it)."""
+    return _kernel() is not None
 
 
 _CFG: FloatArray | None = None
@@ -1390,6 +1479,10 @@ def solve_rows(solvers: Sequence[IKSolver], p: FloatArray, t: FloatArray) -> Flo
     gives, bit for bit, with the solvers' state advanced the same way; None (nothing
     changed) where the compiled solve is not available.
     """
+    bank = solvers[0]._bank
+    if all(sv._bank is bank for sv in solvers):
+        slots = np.fromiter((sv._slot for sv in solvers), np.int64, len(solvers))
+        return solve_slots(bank, slots, p, t)
     kern = _kernel()
     if kern is None:
         return None
@@ -1409,6 +1502,37 @@ def solve_rows(solvers: Sequence[IKSolver], p: FloatArray, t: FloatArray) -> Flo
             angles[j] = a[0]
         else:
             solver.last_sfe_ = sfe[j]
+    return angles
+
+
+def solve_slots(
+    bank: IKBank, slots: NDArray[np.int64], p: FloatArray, t: FloatArray
+) -> FloatArray | None:
+    """:func:`solve_rows` for the solvers in slots ``slots`` (distinct) of ``bank``: one
+    frame each, ``p`` ``(b, 4, 3)`` cm finite and C-contiguous, ``t`` ``(b,)`` s. Their
+    state is gathered from the bank and put back in one step each, not solver by solver."""
+    kern = _kernel()
+    if kern is None:
+        return None
+    b = slots.shape[0]
+    state = bank.state[slots]
+    gathered = (bank.row[slots], bank.q[slots], bank.tracked[slots], state)
+    rm, er, angles, _, _, singular = _run_kernel(
+        kern, gathered, np.arange(b + 1, dtype=np.int64), p, t
+    )
+    bank.state[slots] = state
+    sfe = angles[:, 0]
+    if singular.any():  # sfe held at the previous frame's: solver by solver (rare)
+        last = bank.sfe[slots]
+        sfe = sfe.copy()
+        for j in np.flatnonzero(singular).tolist():
+            held = float(last[j])
+            a, new = angles_from_rotation(
+                rm[j : j + 1].reshape(-1, 3, 3), er[j : j + 1], None if math.isnan(held) else held
+            )
+            angles[j] = a[0]
+            sfe[j] = math.nan if new is None else new
+    bank.sfe[slots] = sfe
     return angles
 
 
@@ -1613,6 +1737,7 @@ def joint_positions(
 __all__ = [
     "SINGULAR_COS_SAA",
     "ArmGeometry",
+    "IKBank",
     "IKResult",
     "IKSolver",
     "angles_from_rotation",
@@ -1623,4 +1748,5 @@ __all__ = [
     "solve_fixed",
     "solve_many",
     "solve_rows",
+    "solve_slots",
 ]

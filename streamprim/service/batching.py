@@ -18,6 +18,7 @@ import weakref
 from collections.abc import Callable
 
 from streamprim.errors import StreamprimError
+from streamprim.kinematics.inverse import IKBank
 from streamprim.service.pipeline import StepOutput, TrackerPipeline, push_many
 from streamprim.service.sources import StationChunk
 from streamprim.stages.filter import FilterBank
@@ -47,6 +48,7 @@ class StepBatcher:
         self._members: weakref.WeakSet[TrackerPipeline] = weakref.WeakSet()  # stages banked
         self._filters: dict[tuple[int, int], FilterBank] = {}
         self._segs: dict[tuple[int, int], Seg2Bank] = {}
+        self._ik = IKBank()
         self.batches = 0
         """Batches run so far (for the capacity figures)."""
         self.chunks = 0
@@ -83,8 +85,9 @@ class StepBatcher:
             asyncio.get_running_loop().call_soon(self._run)
 
     def _bank(self, pipeline: TrackerPipeline) -> None:
-        """Move the pipeline's filter and SEG-2 state into the banks the batcher's trackers
-        share, so that one compiled call steps them all (their state goes on as it was)."""
+        """Move the pipeline's IK, filter and SEG-2 state into the banks the batcher's
+        trackers share, so that one compiled call steps them all (their state goes on as it
+        was)."""
         f, g = pipeline.filter, pipeline.seg
         fkey = (f.channels, f.sections)
         if fkey not in self._filters:
@@ -94,6 +97,7 @@ class StepBatcher:
         if gkey not in self._segs:
             self._segs[gkey] = Seg2Bank(*gkey)
         self._segs[gkey].adopt(g)
+        self._ik.adopt(pipeline.ik)
         self._members.add(pipeline)
 
     async def ready(self, pipeline: TrackerPipeline) -> None:

@@ -359,9 +359,11 @@ def warm_up() -> None:
     import importlib
 
     from streamprim.csvscan import scan_rows
+    from streamprim.primitives.segmentation import Seg2Params
     from streamprim.primitives.vectors import devectorise, vectorise
-    from streamprim.stages.filter import CausalButterworth
-    from streamprim.stages.ik import OnlineIK
+    from streamprim.stages.filter import CausalButterworth, process_slots
+    from streamprim.stages.ik import OnlineIK, _align_slots
+    from streamprim.stages.seg2 import IncrementalSeg2
 
     if not importlib.import_module("streamprim.kinematics.inverse").warm_up():
         log.warning("numba could not be imported: the IK runs in numpy (same results, slower)")
@@ -369,10 +371,17 @@ def warm_up() -> None:
     seg = np.cumsum(np.ones((6, 4)), axis=0)
     vec = vectorise(seg, t=t)
     devectorise(vec, t)
-    CausalButterworth().process(seg)
+    filt = CausalButterworth()
+    filt.process(seg)
+    process_slots(filt._bank, np.zeros(1, dtype=np.int64), seg[:1].copy())
+    IncrementalSeg2(Seg2Params(), fs=30.0).push(t, seg)
     ik = OnlineIK()
     st = np.repeat(t[:, None], 4, axis=1)
     ik._align(Frames(t=t, positions=np.zeros((6, 4, 3)), station_t=st))
+    _align_slots(
+        t[:1], np.zeros((1, 4, 3)), st[:1], ik._bank.prev_pos, ik._bank.prev_st,
+        np.zeros(1, dtype=np.int64), 0.2, np.empty((1, 4, 3)),
+    )  # fmt: skip
     scan_rows(b"0.016666666666666666,1\n", 2)  # the CSV reader, for replays
 
 
@@ -397,19 +406,161 @@ async def warm_up_async(notice: Callable[[], None] | None = None) -> float:
 def push_many(
     pipes: Sequence[TrackerPipeline], chunks: Sequence[StationChunk]
 ) -> list[StepOutput | StreamprimError]:
-    """Run one chunk per pipeline (tracker) through every stage, the trackers together.
+    """Run one chunk per pipeline (tracker; each pipeline once) through every stage, the
+    trackers together.
 
-    The trackers whose chunk is one whole frame for a calibrated IK (the live case) go
-    through every stage together, one compiled call per stage
-    (:func:`~streamprim.stages.frames.take_whole_frames`,
+    The live case (the trackers whose chunk is one whole frame, for a calibrated IK, their
+    stages in the banks of a :class:`~streamprim.service.batching.StepBatcher`, or a lone
+    pipeline's own) is one pass over the trackers and one compiled call per stage, indexing
+    the banks by slot (:func:`_banked_rows`); the rest take :func:`_push_each`. What costs
+    a live tracker per frame is thus shared by every tracker of the process. Each
+    pipeline's result equals its own :meth:`TrackerPipeline.push`, bit for bit; an error in
+    one (a bad chunk) is returned in its place and leaves the others alone.
+    """
+    m = len(pipes)
+    out: list[StepOutput | StreamprimError | None] = [None] * m
+    rest = _banked_rows(pipes, chunks, out) if m else []
+    if rest:
+        if len(rest) == m:
+            return _push_each(pipes, chunks)
+        for i, res in zip(
+            rest, _push_each([pipes[i] for i in rest], [chunks[i] for i in rest]), strict=True
+        ):
+            out[i] = res
+    done: list[StepOutput | StreamprimError] = []
+    for o in out:
+        assert o is not None  # every tracker has its result or its error
+        done.append(o)
+    return done
+
+
+_STATIONS_1_TO_4 = np.arange(1, 5)
+
+
+def _banked_rows(
+    pipes: Sequence[TrackerPipeline],
+    chunks: Sequence[StationChunk],
+    out: list[StepOutput | StreamprimError | None],
+) -> list[int]:
+    """The live step of a batch: the trackers whose chunk is four plain station samples 1..4
+    (one whole frame), for a frame assembler with nothing in progress, an IK calibrated and
+    past its first frame, a filter past its first sample and a detector not flushed, all in
+    the banks of the first tracker's stages. For them: one pass to check and gather their
+    slots, one compiled call each for the station alignment and IK
+    (:func:`~streamprim.stages.ik.solve_slots`), the filter
+    (:func:`~streamprim.stages.filter.process_slots`) and SEG-2
+    (:func:`~streamprim.stages.seg2.push_slots`), and one pass to count and classify what
+    closed; their results go into ``out``. Returns the other trackers (for
+    :func:`_push_each`), with every tracker whose frame turns out not to be finite, its
+    state untouched."""
+    from streamprim.stages.filter import process_slots
+    from streamprim.stages.ik import solve_slots
+    from streamprim.stages.seg2 import push_slots
+
+    first = pipes[0]
+    ikb, fb, sb = first.ik._bank, first.filter._bank, first.seg._bank
+    live: list[int] = []
+    rest: list[int] = []
+    ik_s: list[int] = []
+    f_s: list[int] = []
+    s_s: list[int] = []
+    for i, (pipe, c) in enumerate(zip(pipes, chunks, strict=True)):
+        t, st, xyz = c.t, c.station, c.xyz
+        ik, fa, flt, seg = pipe.ik, pipe.frames, pipe.filter, pipe.seg
+        if (
+            t.shape == (4,)
+            and st.shape == (4,)
+            and xyz.shape == (4, 3)
+            and c.orientation is None
+            and t.dtype.kind == "f"
+            and xyz.dtype.kind == "f"
+            and st.dtype.kind in "iu"
+            and fa.stations == 4
+            and not fa._k
+            and not fa._pt
+            and ik._bank is ikb
+            and ik._solver is not None
+            and ik.align_stations
+            and flt._bank is fb
+            and seg._bank is sb
+            and not seg._flushed
+        ):
+            live.append(i)
+            ik_s.append(ik._slot)
+            f_s.append(flt._slot)
+            s_s.append(seg._slot)
+        else:
+            rest.append(i)
+    if not live:
+        return rest
+    b = len(live)
+    ik_slots = np.array(ik_s, dtype=np.int64)
+    f_slots = np.array(f_s, dtype=np.int64)
+    station = np.concatenate([chunks[i].station for i in live]).reshape(b, 4)
+    ok = (station == _STATIONS_1_TO_4).all(axis=1) & ikb.has_prev[ik_slots] & fb.ready[f_slots]
+    if not ok.all():
+        keep = np.flatnonzero(ok).tolist()
+        rest.extend(live[j] for j in np.flatnonzero(~ok).tolist())
+        live = [live[j] for j in keep]
+        if not live:
+            return sorted(rest)
+        ik_slots, f_slots = ik_slots[keep], f_slots[keep]
+        s_s = [s_s[j] for j in keep]
+        b = len(live)
+    st_t = np.concatenate([chunks[i].t for i in live]).astype(np.float64).reshape(b, 4)
+    pos = np.concatenate([chunks[i].xyz for i in live]).astype(np.float64).reshape(b, 4, 3)
+    t = st_t[:, 0].copy()
+    raw = solve_slots(ikb, ik_slots, t, pos, st_t)
+    if raw is None:  # a frame that is not finite: the IK tracker by tracker names it
+        return sorted(rest + live)
+    # from here on each live tracker has taken its frame
+    for i in live:
+        pipe = pipes[i]
+        counts = pipe.counters
+        counts.samples += 4
+        counts.serial_faults += chunks[i].faults
+        counts.frames += 1
+        pipe.frames.frames_out += 1
+    if not np.isfinite(raw).all():
+        # angles that are not finite fail on their own tracker's stages, with their error
+        _downstream_rows(pipes, chunks, [None] * len(pipes), live, t, raw, out, (st_t, pos))
+        return sorted(rest)
+    filtered = process_slots(fb, f_slots, raw)
+    assert filtered is not None  # a stable filter of finite angles gives finite angles
+    closed = push_slots(
+        sb, np.array(s_s, dtype=np.int64), [pipes[i].seg for i in live], t, filtered
+    )
+    rows = (t, raw, filtered)
+    times = t.tolist()
+    for j, i in enumerate(live):
+        pipe = pipes[i]
+        pipe.filter.samples_seen += 1
+        if pipe._rate_n <= RATE_FRAMES:  # the stream's rate, from its first frames
+            pipe._rate_t[pipe._rate_n] = times[j]
+            pipe._rate_n += 1
+        segs = closed.get(j)
+        out[i] = StepOutput(
+            None,
+            pipe._classify(segs) if segs else [],
+            chunks[i].arrived,
+            None,
+            rows=(*rows, j),
+            frame_rows=(st_t, pos, j),
+        )
+    return sorted(rest)
+
+
+def _push_each(
+    pipes: Sequence[TrackerPipeline], chunks: Sequence[StationChunk]
+) -> list[StepOutput | StreamprimError]:
+    """:func:`push_many` for the chunks the banked live step leaves: trackers still
+    calibrating, chunks of another shape, a frame that is not finite. The live rows among
+    them (one whole frame for a calibrated IK) still go through each stage together, one
+    compiled call per stage (:func:`~streamprim.stages.frames.take_whole_frames`,
     :func:`~streamprim.stages.ik.solve_rows`, :func:`~streamprim.stages.filter.process_rows`,
-    :func:`~streamprim.stages.seg2.push_rows`; the last two for the trackers whose stages
-    share a bank, as a :class:`~streamprim.service.batching.StepBatcher`'s do); the others
-    are assembled tracker by tracker and their inverse kinematics is one vectorised call
-    (:func:`~streamprim.stages.ik.process_many`). What costs a live tracker per frame is
-    thus shared by every tracker of the process. Each pipeline's result equals its own
-    :meth:`TrackerPipeline.push`, bit for bit; an error in one (a bad chunk) is returned in
-    its place and leaves the others alone.
+    :func:`~streamprim.stages.seg2.push_rows`); the others are assembled tracker by tracker
+    and their inverse kinematics is one vectorised call
+    (:func:`~streamprim.stages.ik.process_many`).
     """
     from streamprim.stages.ik import process_many
 

@@ -262,4 +262,16 @@ def process_rows(filters: Sequence[CausalButterworth], x: FloatArray) -> FloatAr
     return np.concatenate([f.process(x[j]) for j, f in enumerate(filters)])
 
 
-__all__ = ["CausalButterworth", "FilterBank", "process_rows"]
+def process_slots(
+    bank: FilterBank, slots: npt.NDArray[np.int64], x: FloatArray
+) -> FloatArray | None:
+    """:func:`process_rows` for the filters in slots ``slots`` (distinct, each having seen a
+    sample: ``bank.ready``) of ``bank``, one compiled call; the caller counts each filter's
+    ``samples_seen``. None, having changed nothing, where a sample is not finite."""
+    out = np.empty_like(x)
+    if _sosfilt_rows(bank.coef, bank.state, slots, x, out) >= 0:
+        return None
+    return out
+
+
+__all__ = ["CausalButterworth", "FilterBank", "process_rows", "process_slots"]

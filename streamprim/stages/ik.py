@@ -28,6 +28,7 @@ batch; the carried state is explicit). :func:`recording_angles` is the batch equ
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -37,7 +38,13 @@ from numpy.typing import NDArray
 from streamprim.errors import KinematicsError
 from streamprim.jit import jit
 from streamprim.kinematics.calibration import Calibration, ShoulderTracking, calibrate
-from streamprim.kinematics.inverse import IKResult, IKSolver, joint_positions, solve_many
+from streamprim.kinematics.inverse import (
+    IKBank,
+    IKResult,
+    IKSolver,
+    joint_positions,
+    solve_many,
+)
 from streamprim.recordings import Frames, Recording
 
 FloatArray = NDArray[np.float64]
@@ -113,6 +120,39 @@ def _align_rows(
             t[j : j + 1], pos[j : j + 1], st[j : j + 1], prev_pos[j], prev_st[j], False,
             max_gap, out[j : j + 1],
         )  # fmt: skip
+
+
+@jit
+def _align_slots(
+    t: FloatArray,
+    pos: FloatArray,
+    st: FloatArray,
+    prev_pos: FloatArray,
+    prev_st: FloatArray,
+    slots: NDArray[np.int64],
+    max_gap: float,
+    out: FloatArray,
+) -> bool:
+    """:func:`_align_rows` for streams whose previous samples are ``prev_pos[slots[j]]``,
+    ``prev_st[slots[j]]`` (an :class:`~streamprim.kinematics.inverse.IKBank`'s), which then
+    become this frame's. False, having changed nothing, where a frame time or a position
+    is not finite (station times need not be: such a station is used as sampled)."""
+    for j in range(pos.shape[0]):
+        if not math.isfinite(t[j]):
+            return False
+        for k in range(pos.shape[1]):
+            for d in range(3):
+                if not math.isfinite(pos[j, k, d]):
+                    return False
+    for j in range(pos.shape[0]):
+        s = slots[j]
+        _align_frames(
+            t[j : j + 1], pos[j : j + 1], st[j : j + 1], prev_pos[s], prev_st[s], False,
+            max_gap, out[j : j + 1],
+        )  # fmt: skip
+        prev_pos[s] = pos[j]
+        prev_st[s] = st[j]
+    return True
 
 
 STATIONS = 4
@@ -195,6 +235,10 @@ class OnlineIK:
         self.align_stations = bool(align_stations)
         self.body_rotation = body_rotation
         self.tracking = tracking
+        # the stage's state (its previous frame) and its solver's live in a slot of an
+        # IKBank: its own, or one shared by a process's trackers (IKBank.adopt)
+        self._bank = IKBank()
+        self._slot = self._bank.take()
         self.reset()
 
     # -- state -------------------------------------------------------------------------------
@@ -203,13 +247,27 @@ class OnlineIK:
         """Back to the state right after construction (a given calibration is kept)."""
         self.calibration_: Calibration | None = self.calibration
         self._solver: IKSolver | None = (
-            None if self.calibration is None else IKSolver(self.calibration)
+            None if self.calibration is None else self._new_solver(self.calibration)
         )
         self._buffer: list[tuple[FloatArray, FloatArray]] = []  # (t (n,), aligned (n, 4, 3))
         self._t0: float | None = None
         self._next_try: float | None = None
-        self._prev_pos: FloatArray | None = None  # (4, 3) previous frame as sampled
-        self._prev_st: FloatArray | None = None  # (4,) its station times
+        self._bank.has_prev[self._slot] = False
+
+    def _new_solver(self, calibration: Calibration) -> IKSolver:
+        return IKSolver(calibration, bank=self._bank, slot=self._slot)
+
+    @property
+    def _prev_pos(self) -> FloatArray | None:
+        """The previous frame's positions ``(4, 3)`` as sampled, None before the first."""
+        b, k = self._bank, self._slot
+        return b.prev_pos[k] if b.has_prev[k] else None
+
+    @property
+    def _prev_st(self) -> FloatArray | None:
+        """Its station times ``(4,)``."""
+        b, k = self._bank, self._slot
+        return b.prev_st[k] if b.has_prev[k] else None
 
     def clone(self) -> OnlineIK:
         """A fresh stage with the same parameters (no state)."""
@@ -281,8 +339,10 @@ class OnlineIK:
                 np.ascontiguousarray(frames.t, dtype=np.float64),
                 pos, st, prev_pos, prev_st, first_raw, MAX_ALIGN_GAP_S, out,
             )  # fmt: skip
-            self._prev_pos = pos[n - 1].copy()
-            self._prev_st = st[n - 1].copy()
+            b, k = self._bank, self._slot
+            b.prev_pos[k] = pos[n - 1]
+            b.prev_st[k] = st[n - 1]
+            b.has_prev[k] = True
         return out
 
     def _solve(self, t: FloatArray, pos: FloatArray) -> IKChunk:
@@ -334,7 +394,7 @@ class OnlineIK:
                 continue
             break
         self.calibration_ = calib
-        self._solver = IKSolver(calib)
+        self._solver = self._new_solver(calib)
         self._buffer = []
         return self._solve(all_t, all_p)
 
@@ -398,8 +458,7 @@ def can_solve_rows(stage: OnlineIK) -> bool:
     return (
         stage._solver is not None
         and stage.align_stations
-        and stage._prev_pos is not None
-        and stage._prev_st is not None
+        and bool(stage._bank.has_prev[stage._slot])
     )
 
 
@@ -413,12 +472,18 @@ def solve_rows(
     Returns the angles ``(b, 4)``: row j is what ``stages[j].process`` gives for that frame,
     bit for bit, with the stages' state advanced the same way; or None, having changed
     nothing, where a frame is not finite or the compiled solve is not available (then
-    :func:`process_many`, which names the bad frame, tracker by tracker).
+    :func:`process_many`, which names the bad frame, tracker by tracker). Stages that share
+    an :class:`~streamprim.kinematics.inverse.IKBank` (a batcher's trackers) are gathered
+    from it and put back in one step each (:func:`solve_slots`).
     """
-    from streamprim.kinematics.inverse import solve_rows as solve
-
+    bank = stages[0]._bank
+    if all(stage._bank is bank for stage in stages):
+        slots = np.fromiter((stage._slot for stage in stages), np.int64, len(stages))
+        return solve_slots(bank, slots, t, pos, station_t)
     if not (np.isfinite(pos).all() and np.isfinite(t).all()):
         return None
+    from streamprim.kinematics.inverse import solve_rows as solve
+
     solvers = [stage._solver for stage in stages]
     # concatenate + reshape: np.stack costs a Python-level call per tracker
     b = len(stages)
@@ -430,9 +495,31 @@ def solve_rows(
     if angles is None:
         return None
     for j, stage in enumerate(stages):
-        stage._prev_pos = pos[j]
-        stage._prev_st = station_t[j]
+        stage._bank.prev_pos[stage._slot] = pos[j]
+        stage._bank.prev_st[stage._slot] = station_t[j]
     return angles
+
+
+def solve_slots(
+    bank: IKBank,
+    slots: NDArray[np.int64],
+    t: FloatArray,
+    pos: FloatArray,
+    station_t: FloatArray,
+) -> FloatArray | None:
+    """:func:`solve_rows` for the stages in slots ``slots`` (distinct; each calibrated,
+    aligning, past its first frame) of ``bank``."""
+    from streamprim.kinematics.inverse import compiled_solve_available
+    from streamprim.kinematics.inverse import solve_slots as solve
+
+    if not compiled_solve_available():
+        return None
+    aligned = np.empty_like(pos)
+    if not _align_slots(
+        t, pos, station_t, bank.prev_pos, bank.prev_st, slots, MAX_ALIGN_GAP_S, aligned
+    ):
+        return None
+    return solve(bank, slots, aligned, t)
 
 
 def recording_angles(
@@ -473,4 +560,5 @@ __all__ = [
     "recording_angles",
     "recording_ik",
     "solve_rows",
+    "solve_slots",
 ]

@@ -450,4 +450,30 @@ def push_rows(
     return out
 
 
-__all__ = ["ClosedSegment", "IncrementalSeg2", "Seg2Bank", "push_rows"]
+def push_slots(
+    bank: Seg2Bank,
+    slots: npt.NDArray[np.int64],
+    dets: Sequence[IncrementalSeg2],
+    t: FloatArray,
+    x: FloatArray,
+) -> dict[int, list[ClosedSegment]]:
+    """:func:`push_rows` for the detectors ``dets`` in slots ``slots`` of ``bank`` (one
+    compiled call); returns the segments closed, by row, for the rows that closed one."""
+    b = slots.shape[0]
+    code = np.empty(b, dtype=np.int64)
+    length = np.empty(b, dtype=np.int64)
+    _step_rows(slots, t, x, bank.si, bank.sf, bank.lx, bank.bt, bank.bx, bank.bz, code, length)
+    out: dict[int, list[ClosedSegment]] = {}
+    for j in np.flatnonzero(code).tolist():
+        d = dets[j]
+        segs: list[ClosedSegment] = []
+        if code[j] == 1:
+            d._emit(int(length[j]), d.samples_seen - 1, "rest", segs)
+        else:
+            d._cut(segs)
+        if segs:
+            out[j] = segs
+    return out
+
+
+__all__ = ["ClosedSegment", "IncrementalSeg2", "Seg2Bank", "push_rows", "push_slots"]
