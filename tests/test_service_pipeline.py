@@ -445,6 +445,175 @@ def test_a_bad_chunk_ends_its_own_tracker_and_the_batch_goes_on() -> None:
     assert jobs[1].pipeline.counters.frames == 150 < jobs[0].pipeline.counters.frames
 
 
+def test_the_fused_live_step_gives_what_the_stages_own_calls_give_bit_for_bit(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The live step's one compiled call (alignment, IK, filter, SEG-2 for a whole batch)
+    against the same batch through each stage's own call (``_push_each``): the same angles,
+    segments, counters and state in every bank, frame after frame, also where a row of the
+    batch is not the plain case (a station out of order, a position that is not finite),
+    which hands the batch back to those calls."""
+    import numpy as np
+
+    from streamprim.service.batching import StepBatcher
+    from streamprim.service.pipeline import _push_each, push_many
+    from streamprim.stages import live
+    from streamprim.stages.ik import recording_ik
+
+    model = PrimitiveModel.load(model_path())
+    base = [read_recording(p) for p in corpus_paths()]
+    base_calibs = [recording_ik(r)[1] for r in base]
+
+    def looped(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # tracker k: a corpus recording three times over, from its own frame on
+        r = base[k % len(base)]
+        span = float(r.t[-1] - r.t[0]) + 1.0 / 30.0
+        t = np.concatenate([r.t + i * span for i in range(3)])
+        st = np.tile(r.station, 3)
+        xyz = np.concatenate([r.xyz] * 3)
+        a = 4 * 37 * k
+        return t[a:], st[a:], xyz[a:]
+
+    recs = [looped(k) for k in range(4)]
+    calibs = [base_calibs[k % len(base)] for k in range(4)]
+
+    def batch() -> tuple[list[TrackerPipeline], StepBatcher]:
+        pipes = [TrackerPipeline(f"t{i}", model, calibration=c) for i, c in enumerate(calibs)]
+        bat = StepBatcher()
+        for p in pipes:
+            p._wall = lambda: 0.0
+            bat._bank(p)
+        return pipes, bat
+
+    (fused, fb), (each, eb) = batch(), batch()
+    n = min(len(r[0]) for r in recs) // 4
+    segments = 0
+    fused_calls: list[int] = []
+    step_rows = live.step_rows
+
+    def counted(*args: object) -> object:
+        res = step_rows(*args)
+        fused_calls.append(res[0])
+        return res
+
+    monkeypatch.setattr(live, "step_rows", counted)
+    for a in range(n):
+        chunks = []
+        for k, (rt, rst, rxyz) in enumerate(recs):
+            st, xyz = rst[4 * a : 4 * a + 4].copy(), rxyz[4 * a : 4 * a + 4].copy()
+            if k == 1 and a == 200:
+                st = st[[1, 0, 2, 3]]  # a station out of order: that frame goes on its own
+                xyz = xyz[[1, 0, 2, 3]]
+            if k == 2 and a == 300:
+                xyz[2, 1] = np.nan
+            chunks.append(StationChunk(rt[4 * a : 4 * a + 4], st, xyz, arrived=0.0))
+        got, want = push_many(fused, chunks), _push_each(each, chunks)
+        for k, (g, w) in enumerate(zip(got, want, strict=True)):
+            if isinstance(w, Exception):
+                assert type(g) is type(w), (a, k)
+                assert str(g) == str(w), (a, k)
+                continue
+            assert not isinstance(g, Exception), (a, k, g)
+            assert (g.angles is None) == (w.angles is None), (a, k)
+            if w.angles is not None and g.angles is not None:
+                for field in ("t", "raw", "filtered"):
+                    ga, wa = getattr(g.angles, field), getattr(w.angles, field)
+                    assert ga.tobytes() == wa.tobytes(), (a, k, field)
+            assert [m.to_dict() for m in g.segments] == [m.to_dict() for m in w.segments]
+            segments += len(w.segments)
+    assert segments > 10
+    # the fused call ran the whole batch nearly every frame, and handed some back
+    assert fused_calls.count(live.DONE) > 0.9 * n
+    assert live.NOT_PLAIN in fused_calls
+    assert live.NOT_FINITE in fused_calls
+    for x, y in zip(fused, each, strict=True):
+        assert x.counters == y.counters
+    for name in ("state", "sfe", "prev_pos", "prev_st", "has_prev"):
+        assert getattr(fb._ik, name).tobytes() == getattr(eb._ik, name).tobytes(), name
+    for key, bank in fb._filters.items():
+        assert bank.state.tobytes() == eb._filters[key].state.tobytes()
+    for key, sbank in fb._segs.items():
+        for name in ("si", "sf", "lx"):
+            assert getattr(sbank, name).tobytes() == getattr(eb._segs[key], name).tobytes()
+
+
+def test_the_fused_live_step_hands_a_singular_pose_to_the_ik_and_goes_on() -> None:
+    """Two trackers, one passing straight out to the side (saa = 90, where the IK holds
+    sfe): the fused step stops after the IK, the held sfe is set as the IK's own call sets
+    it, and the filter and SEG-2 go on; every frame's angles equal those of the stages' own
+    calls, bit for bit."""
+    import numpy as np
+
+    from streamprim.kinematics import Anthropometry, Calibration
+    from streamprim.kinematics.model import forward
+    from streamprim.service.batching import StepBatcher
+    from streamprim.service.pipeline import _push_each, push_many
+
+    model = PrimitiveModel.load(model_path())
+    anth = Anthropometry.from_lengths(30.0, 26.0, 18.0)
+    n = 120
+    ang = np.zeros((2, n, 4))
+    ang[:, :, 0] = np.linspace(10.0, 40.0, n)
+    ang[0, :, 1] = np.concatenate(
+        [np.linspace(60.0, 90.0, 50), np.full(20, 90.0), np.linspace(90.0, 70.0, 50)]
+    )
+    ang[1, :, 1] = np.linspace(20.0, 50.0, n)
+    ang[:, :, 2] = np.linspace(-20.0, 20.0, n)
+    ang[:, :, 3] = 45.0
+    calib = Calibration((0.0, 0.0, 0.0), anth)
+    sensors = [forward(a, anth).sensors for a in ang]
+
+    def batch() -> list[TrackerPipeline]:
+        pipes = [TrackerPipeline(f"s{i}", model, calibration=calib) for i in range(2)]
+        bat = StepBatcher()
+        for p in pipes:
+            p._wall = lambda: 0.0
+            bat._bank(p)
+        return pipes
+
+    fused, each = batch(), batch()
+    st = np.arange(1, 5, dtype=np.int8)
+    held = 0
+    for i in range(n):
+        chunks = [
+            # all four stations at the frame's time: the alignment keeps the pose exact
+            StationChunk(np.full(4, i / 30.0), st, s[i].copy(), arrived=0.0)
+            for s in sensors
+        ]
+        got, want = push_many(fused, chunks), _push_each(each, chunks)
+        for g, w in zip(got, want, strict=True):
+            assert not isinstance(g, Exception)
+            assert not isinstance(w, Exception)
+            assert (g.angles is None) == (w.angles is None)
+            if g.angles is not None and w.angles is not None:
+                assert g.angles.raw.tobytes() == w.angles.raw.tobytes(), i
+                assert g.angles.filtered.tobytes() == w.angles.filtered.tobytes(), i
+                held += int(abs(g.angles.raw[0, 1]) == 90.0)
+    assert held >= 10
+    for x, y in zip(fused, each, strict=True):
+        assert x.ik._solver is not None
+        assert y.ik._solver is not None
+        assert x.ik._solver.last_sfe_ == y.ik._solver.last_sfe_
+        assert x.ik._solver.state_.tobytes() == y.ik._solver.state_.tobytes()
+
+
+def test_the_fused_live_step_names_the_kernels_it_calls_with_their_digest() -> None:
+    """numba's cache does not see a change in a kernel of another file: the live step's
+    module carries the digest of the files it calls into, so that any change there changes
+    it (and recompiles it). If this fails, update SOURCES_SHA256 in
+    streamprim/stages/live.py to the digest printed."""
+    import hashlib
+
+    import streamprim
+    from streamprim.stages import live
+
+    root = Path(streamprim.__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for rel in live.SOURCES:
+        h.update((root / rel).read_bytes())
+    assert h.hexdigest() == live.SOURCES_SHA256, h.hexdigest()
+
+
 def test_push_many_gives_each_tracker_what_its_own_push_gives_bit_for_bit() -> None:
     """The trackers of a batch, fed as live trackers are (one frame per chunk, a saved
     calibration) and as they are not (frames split across chunks, calibrating from the

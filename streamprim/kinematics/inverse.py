@@ -1364,6 +1364,11 @@ def compiled_solve_available() -> bool:
 _CFG: FloatArray | None = None
 
 
+def kernel_cfg() -> FloatArray:
+    """The constants above in the compiled solve's order (its ``cfg``)."""
+    return _kernel_cfg()
+
+
 def _kernel_cfg() -> FloatArray:
     """The constants above in the kernel's order (its ``cfg``)."""
     global _CFG
@@ -1521,19 +1526,34 @@ def solve_slots(
         kern, gathered, np.arange(b + 1, dtype=np.int64), p, t
     )
     bank.state[slots] = state
-    sfe = angles[:, 0]
-    if singular.any():  # sfe held at the previous frame's: solver by solver (rare)
-        last = bank.sfe[slots]
-        sfe = sfe.copy()
-        for j in np.flatnonzero(singular).tolist():
-            held = float(last[j])
-            a, new = angles_from_rotation(
-                rm[j : j + 1].reshape(-1, 3, 3), er[j : j + 1], None if math.isnan(held) else held
-            )
-            angles[j] = a[0]
-            sfe[j] = math.nan if new is None else new
-    bank.sfe[slots] = sfe
+    if singular.any():
+        hold_singular(bank, slots, angles, rm, er, singular)
+    else:
+        bank.sfe[slots] = angles[:, 0]
     return angles
+
+
+def hold_singular(
+    bank: IKBank,
+    slots: NDArray[np.int64],
+    angles: FloatArray,
+    rm: FloatArray,
+    er: FloatArray,
+    singular: NDArray[np.bool_],
+) -> None:
+    """The singular rows of a compiled solve of one frame per slot (``angles`` ``(b, 4)``,
+    rotations ``rm`` ``(b, 9)``, elevation terms ``er``): sfe held at each slot's previous
+    value, the angles set from the rotation (in place), and every row's sfe stored."""
+    last = bank.sfe[slots]
+    sfe = angles[:, 0].copy()
+    for j in np.flatnonzero(singular).tolist():
+        held = float(last[j])
+        a, new = angles_from_rotation(
+            rm[j : j + 1].reshape(-1, 3, 3), er[j : j + 1], None if math.isnan(held) else held
+        )
+        angles[j] = a[0]
+        sfe[j] = math.nan if new is None else new
+    bank.sfe[slots] = sfe
 
 
 def _solve_vectorised(
@@ -1742,9 +1762,11 @@ __all__ = [
     "IKSolver",
     "angles_from_rotation",
     "fit_residual_cm",
+    "hold_singular",
     "inverse",
     "joint_positions",
     "kabsch_pivot",
+    "kernel_cfg",
     "solve_fixed",
     "solve_many",
     "solve_rows",

@@ -359,10 +359,12 @@ def warm_up() -> None:
     import importlib
 
     from streamprim.csvscan import scan_rows
+    from streamprim.kinematics.inverse import kernel_cfg
     from streamprim.primitives.segmentation import Seg2Params
     from streamprim.primitives.vectors import devectorise, vectorise
     from streamprim.stages.filter import CausalButterworth, process_slots
     from streamprim.stages.ik import OnlineIK, _align_slots
+    from streamprim.stages.live import step_rows
     from streamprim.stages.seg2 import IncrementalSeg2
 
     if not importlib.import_module("streamprim.kinematics.inverse").warm_up():
@@ -381,6 +383,15 @@ def warm_up() -> None:
     _align_slots(
         t[:1], np.zeros((1, 4, 3)), st[:1], ik._bank.prev_pos, ik._bank.prev_st,
         np.zeros(1, dtype=np.int64), 0.2, np.empty((1, 4, 3)),
+    )  # fmt: skip
+    # the fused live step, on fresh banks (stations out of order: it returns at once)
+    ikb, fb, sb = ik._bank, filt._bank, IncrementalSeg2(Seg2Params(), fs=30.0)._bank
+    slot = np.zeros(1, dtype=np.int64)
+    step_rows(
+        st[:1], np.zeros((1, 4, 3)), np.zeros((1, 4), dtype=np.int8), slot, slot, slot,
+        ikb.row, ikb.q, ikb.tracked, ikb.state, ikb.sfe, ikb.prev_pos, ikb.prev_st,
+        ikb.has_prev, kernel_cfg(), 0.2, fb.coef, fb.state, fb.ready,
+        sb.si, sb.sf, sb.lx, sb.bt, sb.bx, sb.bz,
     )  # fmt: skip
     scan_rows(b"0.016666666666666666,1\n", 2)  # the CSV reader, for replays
 
@@ -453,9 +464,11 @@ def _banked_rows(
     closed; their results go into ``out``. Returns the other trackers (for
     :func:`_push_each`), with every tracker whose frame turns out not to be finite, its
     state untouched."""
+    from streamprim.kinematics.inverse import hold_singular, kernel_cfg
+    from streamprim.stages import live as live_step
     from streamprim.stages.filter import process_slots
-    from streamprim.stages.ik import solve_slots
-    from streamprim.stages.seg2 import push_slots
+    from streamprim.stages.ik import MAX_ALIGN_GAP_S, solve_slots
+    from streamprim.stages.seg2 import emit_closed, push_slots
 
     first = pipes[0]
     ikb, fb, sb = first.ik._bank, first.filter._bank, first.seg._bank
@@ -496,23 +509,37 @@ def _banked_rows(
     b = len(live)
     ik_slots = np.array(ik_s, dtype=np.int64)
     f_slots = np.array(f_s, dtype=np.int64)
+    s_slots = np.array(s_s, dtype=np.int64)
     station = np.concatenate([chunks[i].station for i in live]).reshape(b, 4)
-    ok = (station == _STATIONS_1_TO_4).all(axis=1) & ikb.has_prev[ik_slots] & fb.ready[f_slots]
-    if not ok.all():
+    st_t = np.concatenate([chunks[i].t for i in live]).astype(np.float64).reshape(b, 4)
+    pos = np.concatenate([chunks[i].xyz for i in live]).astype(np.float64).reshape(b, 4, 3)
+    status, raw, filtered, singular, code, length, rm, er = live_step.step_rows(
+        st_t, pos, station, ik_slots, f_slots, s_slots,
+        ikb.row, ikb.q, ikb.tracked, ikb.state, ikb.sfe, ikb.prev_pos, ikb.prev_st, ikb.has_prev,
+        kernel_cfg(), MAX_ALIGN_GAP_S, fb.coef, fb.state, fb.ready,
+        sb.si, sb.sf, sb.lx, sb.bt, sb.bx, sb.bz,
+    )  # fmt: skip
+    if status == live_step.NOT_FINITE:  # the IK tracker by tracker names the bad frame
+        return sorted(rest + live)
+    if status == live_step.NOT_PLAIN:
+        # a station out of order, or a stage at its first frame or sample: those rows go
+        # tracker by tracker, the others through the stages' own calls
+        ok = (station == _STATIONS_1_TO_4).all(axis=1) & ikb.has_prev[ik_slots] & fb.ready[f_slots]
         keep = np.flatnonzero(ok).tolist()
         rest.extend(live[j] for j in np.flatnonzero(~ok).tolist())
         live = [live[j] for j in keep]
         if not live:
             return sorted(rest)
-        ik_slots, f_slots = ik_slots[keep], f_slots[keep]
-        s_s = [s_s[j] for j in keep]
-        b = len(live)
-    st_t = np.concatenate([chunks[i].t for i in live]).astype(np.float64).reshape(b, 4)
-    pos = np.concatenate([chunks[i].xyz for i in live]).astype(np.float64).reshape(b, 4, 3)
+        ik_slots, f_slots, s_slots = ik_slots[keep], f_slots[keep], s_slots[keep]
+        st_t, pos = st_t[keep], pos[keep]
     t = st_t[:, 0].copy()
-    raw = solve_slots(ikb, ik_slots, t, pos, st_t)
-    if raw is None:  # a frame that is not finite: the IK tracker by tracker names it
-        return sorted(rest + live)
+    if status == live_step.NOT_PLAIN:
+        solved = solve_slots(ikb, ik_slots, t, pos, st_t)
+        if solved is None:  # a frame that is not finite: the IK tracker by tracker names it
+            return sorted(rest + live)
+        raw = solved
+    elif status == live_step.SOLVED and singular.any():
+        hold_singular(ikb, ik_slots, raw, rm, er, singular)
     # from here on each live tracker has taken its frame
     for i in live:
         pipe = pipes[i]
@@ -521,15 +548,18 @@ def _banked_rows(
         counts.serial_faults += chunks[i].faults
         counts.frames += 1
         pipe.frames.frames_out += 1
-    if not np.isfinite(raw).all():
-        # angles that are not finite fail on their own tracker's stages, with their error
-        _downstream_rows(pipes, chunks, [None] * len(pipes), live, t, raw, out, (st_t, pos))
-        return sorted(rest)
-    filtered = process_slots(fb, f_slots, raw)
-    assert filtered is not None  # a stable filter of finite angles gives finite angles
-    closed = push_slots(
-        sb, np.array(s_s, dtype=np.int64), [pipes[i].seg for i in live], t, filtered
-    )
+    dets = [pipes[i].seg for i in live]
+    if status == live_step.DONE:
+        closed = emit_closed(dets, code, length)
+    else:
+        if not np.isfinite(raw).all():
+            # angles that are not finite fail on their own tracker's stages, with their error
+            _downstream_rows(pipes, chunks, [None] * len(pipes), live, t, raw, out, (st_t, pos))
+            return sorted(rest)
+        solved_f = process_slots(fb, f_slots, raw)
+        assert solved_f is not None  # a stable filter of finite angles gives finite angles
+        filtered = solved_f
+        closed = push_slots(sb, s_slots, dets, t, filtered)
     rows = (t, raw, filtered)
     times = t.tolist()
     for j, i in enumerate(live):

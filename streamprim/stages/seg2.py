@@ -463,6 +463,16 @@ def push_slots(
     code = np.empty(b, dtype=np.int64)
     length = np.empty(b, dtype=np.int64)
     _step_rows(slots, t, x, bank.si, bank.sf, bank.lx, bank.bt, bank.bx, bank.bz, code, length)
+    return emit_closed(dets, code, length)
+
+
+def emit_closed(
+    dets: Sequence[IncrementalSeg2],
+    code: npt.NDArray[np.int64],
+    length: npt.NDArray[np.int64],
+) -> dict[int, list[ClosedSegment]]:
+    """The segments a compiled step of one sample per detector closed (its ``code`` and
+    ``length``, row j for ``dets[j]``), by row, for the rows that closed one."""
     out: dict[int, list[ClosedSegment]] = {}
     for j in np.flatnonzero(code).tolist():
         d = dets[j]
@@ -476,4 +486,4 @@ def push_slots(
     return out
 
 
-__all__ = ["ClosedSegment", "IncrementalSeg2", "Seg2Bank", "push_rows", "push_slots"]
+__all__ = ["ClosedSegment", "IncrementalSeg2", "Seg2Bank", "emit_closed", "push_rows", "push_slots"]
