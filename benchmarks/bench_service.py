@@ -1060,7 +1060,7 @@ def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
     begin(quick)
     # quick: one size, so that the suite's --quick run stays under two minutes; full: up to
     # the size where the core no longer keeps up (more than 5 % of the frames late)
-    sizes = pick((2,), (8,), (5, 10, 20, 30, 50, 100, 200))
+    sizes = pick((2,), (8,), (5, 10, 20, 30, 50, 100, 150, 200))
     # full: the largest size three times, since one run's p99 on a shared VM is noisy
     repeats = pick(1, 1, 3)
     rows = []
