@@ -518,18 +518,23 @@ def test_compiled_solve_gives_the_numpy_solve_bit_for_bit(subject: int, stimulus
     assert np.array_equal(got.residual_cm, ref.residual_cm)
 
 
-def test_compiled_solve_holds_sfe_through_a_singular_pose_as_numpy_does() -> None:
-    """Frames straight out to the side (saa = 90): the singular-pose hold is the same."""
-    anth = Anthropometry.from_lengths(30.0, 26.0, 18.0)
-    n = 40
+def _through_the_side(n: int = 40) -> np.ndarray:
+    """Joint angles (n, 4) whose saa rises to 90 (the arm straight out to the side: the
+    singular pose), stays there for a quarter of the frames, and comes back."""
     a = np.zeros((n, 4))
     a[:, 0] = np.linspace(10.0, 40.0, n)
     a[:, 1] = np.concatenate(
-        [np.linspace(60.0, 90.0, 20), np.full(10, 90.0), np.linspace(90, 70, 10)]
+        [np.linspace(60.0, 90.0, n // 2), np.full(n // 4, 90.0), np.linspace(90, 70, n // 4)]
     )
     a[:, 2] = np.linspace(-20.0, 20.0, n)
     a[:, 3] = 45.0
-    sensors = forward(a, anth).sensors
+    return a
+
+
+def test_compiled_solve_holds_sfe_through_a_singular_pose_as_numpy_does() -> None:
+    """Frames straight out to the side (saa = 90): the singular-pose hold is the same."""
+    anth = Anthropometry.from_lengths(30.0, 26.0, 18.0)
+    sensors = forward(_through_the_side(), anth).sensors
     calib = Calibration((0.0, 0.0, 0.0), anth)
     got, ref = _solve_both(calib, sensors, None)
     assert np.array_equal(got.angles, ref.angles)
@@ -545,13 +550,7 @@ def test_banked_row_solve_holds_sfe_through_a_singular_pose_as_each_solver_alone
 
     anth = Anthropometry.from_lengths(30.0, 26.0, 18.0)
     n = 40
-    a = np.zeros((n, 4))
-    a[:, 0] = np.linspace(10.0, 40.0, n)
-    a[:, 1] = np.concatenate(
-        [np.linspace(60.0, 90.0, 20), np.full(10, 90.0), np.linspace(90, 70, 10)]
-    )
-    a[:, 2] = np.linspace(-20.0, 20.0, n)
-    a[:, 3] = 45.0
+    a = _through_the_side(n)
     b = a.copy()
     b[:, 1] = np.linspace(20.0, 50.0, n)  # never singular
     calib = Calibration((0.0, 0.0, 0.0), anth)

@@ -448,6 +448,21 @@ def push_many(
 _STATIONS_1_TO_4 = np.arange(1, 5)
 
 
+def _four_samples(c: StationChunk) -> bool:
+    """Whether ``c`` is four plain station samples (float times and positions, integer
+    stations, no orientation): a candidate for a live row."""
+    t, st, xyz = c.t, c.station, c.xyz
+    return (
+        t.shape == (4,)
+        and st.shape == (4,)
+        and xyz.shape == (4, 3)
+        and c.orientation is None
+        and t.dtype.kind == "f"
+        and xyz.dtype.kind == "f"
+        and st.dtype.kind in "iu"
+    )
+
+
 def _banked_rows(
     pipes: Sequence[TrackerPipeline],
     chunks: Sequence[StationChunk],
@@ -478,16 +493,9 @@ def _banked_rows(
     f_s: list[int] = []
     s_s: list[int] = []
     for i, (pipe, c) in enumerate(zip(pipes, chunks, strict=True)):
-        t, st, xyz = c.t, c.station, c.xyz
         ik, fa, flt, seg = pipe.ik, pipe.frames, pipe.filter, pipe.seg
         if (
-            t.shape == (4,)
-            and st.shape == (4,)
-            and xyz.shape == (4, 3)
-            and c.orientation is None
-            and t.dtype.kind == "f"
-            and xyz.dtype.kind == "f"
-            and st.dtype.kind in "iu"
+            _four_samples(c)
             and fa.stations == 4
             and not fa._k
             and not fa._pt
@@ -671,18 +679,7 @@ def _live_rows(
     cand: list[int] = []
     slow: list[int] = []
     for i, (pipe, c) in enumerate(zip(pipes, chunks, strict=True)):
-        t, st, xyz = c.t, c.station, c.xyz
-        if (
-            t.shape == (4,)
-            and st.shape == (4,)
-            and xyz.shape == (4, 3)
-            and c.orientation is None
-            and t.dtype.kind == "f"
-            and xyz.dtype.kind == "f"
-            and st.dtype.kind in "iu"
-            and can_solve_rows(pipe.ik)
-            and not pipe.seg.flushed
-        ):
+        if _four_samples(c) and can_solve_rows(pipe.ik) and not pipe.seg.flushed:
             cand.append(i)
         else:
             slow.append(i)

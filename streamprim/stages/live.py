@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from streamprim.jit import jit
 from streamprim.kinematics.kernel import solve
 from streamprim.stages.filter import _sosfilt_rows
-from streamprim.stages.ik import _align_frames
+from streamprim.stages.ik import _align_slots
 from streamprim.stages.seg2 import _step_rows
 
 FloatArray = NDArray[np.float64]
@@ -126,22 +126,10 @@ def step_rows(
     t = np.empty(b)
     for j in range(b):
         t[j] = t4[j, 0]
-        if not math.isfinite(t[j]):
-            return NOT_FINITE, raw, filtered, singular, code, length, rm, er
-        for k in range(4):
-            for d in range(3):
-                if not math.isfinite(pos[j, k, d]):
-                    return NOT_FINITE, raw, filtered, singular, code, length, rm, er
-    # station alignment (ik._align_slots), the previous frame updated
+    # station alignment (ik.solve_slots), the previous frame updated, or nothing changed
     aligned = np.empty((b, 4, 3))
-    for j in range(b):
-        s = ik_slots[j]
-        _align_frames(
-            t[j : j + 1], pos[j : j + 1], t4[j : j + 1], prev_pos[s], prev_st[s], False,
-            max_gap, aligned[j : j + 1],
-        )  # fmt: skip
-        prev_pos[s] = pos[j]
-        prev_st[s] = t4[j]
+    if not _align_slots(t, pos, t4, prev_pos, prev_st, ik_slots, max_gap, aligned):
+        return NOT_FINITE, raw, filtered, singular, code, length, rm, er
     # the IK (inverse.solve_slots): the solvers' rows and state gathered, solved, put back
     rows = np.empty((b, ik_row.shape[1]))
     q = np.empty(b)
