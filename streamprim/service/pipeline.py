@@ -422,8 +422,9 @@ def push_many(
 
     The live case (the trackers whose chunk is one whole frame, for a calibrated IK, their
     stages in the banks of a :class:`~streamprim.service.batching.StepBatcher`, or a lone
-    pipeline's own) is one pass over the trackers and one compiled call per stage, indexing
-    the banks by slot (:func:`_banked_rows`); the rest take :func:`_push_each`. What costs
+    pipeline's own) is one pass over the trackers and one compiled call through every
+    per-frame stage, indexing the banks by slot (:func:`_banked_rows`); the rest take
+    :func:`_push_each`. What costs
     a live tracker per frame is thus shared by every tracker of the process. Each
     pipeline's result equals its own :meth:`TrackerPipeline.push`, bit for bit; an error in
     one (a bad chunk) is returned in its place and leaves the others alone.
@@ -472,11 +473,14 @@ def _banked_rows(
     (one whole frame), for a frame assembler with nothing in progress, an IK calibrated and
     past its first frame, a filter past its first sample and a detector not flushed, all in
     the banks of the first tracker's stages. For them: one pass to check and gather their
-    slots, one compiled call each for the station alignment and IK
-    (:func:`~streamprim.stages.ik.solve_slots`), the filter
-    (:func:`~streamprim.stages.filter.process_slots`) and SEG-2
-    (:func:`~streamprim.stages.seg2.push_slots`), and one pass to count and classify what
-    closed; their results go into ``out``. Returns the other trackers (for
+    slots, one compiled call through alignment, IK, filter and SEG-2
+    (:func:`~streamprim.stages.live.step_rows`), and one pass to count and classify what
+    closed; their results go into ``out``. Where that call stops short (a station out of
+    order or a stage at its first frame: those rows are left out; a singular pose or
+    angles that are not finite) the stages' own calls finish
+    (:func:`~streamprim.stages.ik.solve_slots`,
+    :func:`~streamprim.stages.filter.process_slots`,
+    :func:`~streamprim.stages.seg2.push_slots`). Returns the other trackers (for
     :func:`_push_each`), with every tracker whose frame turns out not to be finite, its
     state untouched."""
     from streamprim.kinematics.inverse import hold_singular, kernel_cfg
