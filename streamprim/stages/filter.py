@@ -248,10 +248,8 @@ def process_rows(filters: Sequence[CausalButterworth], x: FloatArray) -> FloatAr
     b = len(filters)
     bank = filters[0]._bank
     if all(f._bank is bank and bank.ready[f._slot] for f in filters):
-        slots = np.fromiter((f._slot for f in filters), np.int64, b)
-        out = np.empty_like(x)
-        bad = _sosfilt_rows(bank.coef, bank.state, slots, x, out)
-        if bad < 0:
+        out = process_slots(bank, np.fromiter((f._slot for f in filters), np.int64, b), x)
+        if out is not None:
             for f in filters:
                 f.samples_seen += 1
             return out

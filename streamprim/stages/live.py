@@ -45,7 +45,7 @@ SOURCES = (
 )
 """The files whose kernels :func:`step_rows` calls (relative to the repository root)."""
 
-SOURCES_SHA256 = "c72b62bcff0fb622a0be939c2da8e217c44ce793e2367b38a9b5e9f2e038dfc7"
+SOURCES_SHA256 = "ff4101b688ca1e386bf6f54309e4c9d0e4a640acc7073511ebc7d2927f0d8577"
 """sha256 of the files of :data:`SOURCES`, concatenated in that order."""
 
 NOT_PLAIN = 1

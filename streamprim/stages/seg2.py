@@ -440,14 +440,8 @@ def push_rows(
                 np.array([d._slot]), t[j : j + 1], x[j : j + 1], bk.si, bk.sf, bk.lx, bk.bt,
                 bk.bx, bk.bz, code[j : j + 1], length[j : j + 1],
             )  # fmt: skip
-    out: list[list[ClosedSegment]] = [[] for _ in range(b)]
-    for j in np.flatnonzero(code).tolist():
-        d = dets[j]
-        if code[j] == 1:
-            d._emit(int(length[j]), d.samples_seen - 1, "rest", out[j])
-        else:
-            d._cut(out[j])
-    return out
+    closed = emit_closed(dets, code, length)
+    return [closed.get(j, []) for j in range(b)]
 
 
 def push_slots(
