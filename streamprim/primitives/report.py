@@ -337,8 +337,11 @@ def figure_movement(run: EvaluationRun, out: Path) -> str:
 def figure_histograms(run: EvaluationRun, out: Path) -> str:
     """Figure 11: histograms of the per-segment RMS errors, train (left) and test (right)."""
     plt = _plt()
-    sets = [("train", run.result.get("train")), ("test", run.result["test"])]
-    sets = [(n, s) for n, s in sets if s and s.get("rms_deg")]
+    sets: list[tuple[str, dict[str, Any]]] = [
+        (n, s)
+        for n, s in (("train", run.result.get("train")), ("test", run.result["test"]))
+        if s and s.get("rms_deg")
+    ]
     fig, axes = plt.subplots(1, len(sets), figsize=(5 * len(sets), 3.5), squeeze=False)
     top = max(max(s["rms_deg"]) for _, s in sets)
     bins = np.linspace(0, top * 1.02, 30)
