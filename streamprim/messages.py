@@ -11,7 +11,7 @@ import json
 import math
 import re
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 from streamprim.errors import MessageError
@@ -64,14 +64,22 @@ class SegmentMessage:
         return self.t_end - self.t_start
 
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["coefficients"] = [float(c) for c in self.coefficients]
-        for key in ("start_angles", "end_angles"):
-            if d[key] is not None:
-                d[key] = [float(a) for a in d[key]]
-        d["duration_s"] = self.duration_s
-        out = {"schema": d.pop("schema")}
-        out.update({k: v for k, v in d.items() if v is not None or k == "published_at"})
+        """The JSON object: ``schema`` first, then the fields in their order (those that
+        are None left out, except ``published_at``), the vectors as lists of floats, and
+        ``duration_s`` last.
+
+        Field by field rather than :func:`dataclasses.asdict`, whose recursive deep copy
+        cost as much as classifying the segment (~0.1 ms a message, on the publisher's
+        path of every segment)."""
+        out: dict[str, Any] = {"schema": self.schema}
+        for name in _FIELDS:
+            v = getattr(self, name)
+            if v is None:
+                if name == "published_at":
+                    out[name] = None
+                continue
+            out[name] = [float(x) for x in v] if name in _VECTORS else v
+        out["duration_s"] = self.duration_s
         return out
 
     def to_json(self) -> str:
@@ -180,3 +188,7 @@ class SegmentMessage:
         except (ValueError, UnicodeDecodeError) as exc:
             raise MessageError(f"segment message is not valid JSON: {exc}") from exc
         return cls.from_dict(d)
+
+
+_FIELDS = tuple(f.name for f in fields(SegmentMessage) if f.name != "schema")
+_VECTORS = frozenset({"coefficients", "start_angles", "end_angles"})

@@ -51,6 +51,31 @@ def test_round_trip_and_schema() -> None:
     assert SegmentMessage.from_json(m.to_json()).coefficients == (1.0, -2.0, 3.5)
 
 
+def test_the_json_object_s_fields_order_and_nulls() -> None:
+    # what subscribers parse: schema first, duration last, vectors as JSON arrays of numbers
+    # (numpy floats too), unset optional fields left out but published_at always present
+    import numpy as np
+
+    m = _msg(coefficients=(np.float64(1.5), 2.0), start_angles=(1, 2, 3, 4), source="/dev/x")
+    d = m.to_dict()
+    assert list(d) == [
+        "schema", "tracker", "seq", "t_start", "t_end", "cluster", "distance", "known",
+        "coefficients", "reconstruction_rms_deg", "model", "segmenter", "published_at",
+        "start_angles", "source", "duration_s",
+    ]  # fmt: skip
+    assert d["published_at"] is None
+    assert d["duration_s"] == 1.5
+    assert d["coefficients"] == [1.5, 2.0]
+    assert type(d["coefficients"][0]) is float
+    assert d["start_angles"] == [1.0, 2.0, 3.0, 4.0]
+    assert type(d["start_angles"][0]) is float
+    text = m.to_json()
+    assert text.startswith('{"schema":"streamprim.segment/1","tracker":"arm1",')
+    assert '"published_at":null' in text
+    assert text.endswith('"duration_s":1.5}')
+    jsonschema.validate(json.loads(text), SCHEMA)
+
+
 def test_shipped_schema_equals_docs_schema() -> None:
     shipped = Path(__file__).parents[1] / "streamprim" / "schema" / "segment.schema.json"
     assert json.loads(shipped.read_text()) == SCHEMA

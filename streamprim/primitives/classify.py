@@ -152,15 +152,15 @@ class Classifier:
             cluster=j,
             distance=dist,
             known=dist <= self.threshold,
-            coefficients=tuple(float(x) for x in p),
+            coefficients=tuple(p.tolist()),
             reconstruction_rms_deg=rms,
             model=self.model_id,
             segmenter=self.segmenter,
             published_at=None,
             n_samples=m,
             fs_hz=float(rate),
-            start_angles=tuple(float(x) for x in a[0]),
-            end_angles=tuple(float(x) for x in a[-1]),
+            start_angles=tuple(a[0].tolist()),
+            end_angles=tuple(a[-1].tolist()),
             source=source,
         )
 
