@@ -475,7 +475,7 @@ async def _run_demo(args: argparse.Namespace, console: Console) -> DemoResult:
             await warm_up_async(
                 lambda: console.say(
                     "Compiling streamprim's per-frame kernels (the first run after an install "
-                    "does this once: about half a minute) ..."
+                    "does this once: about a minute) ..."
                 )
             )
             _warm_up(pipeline, model)

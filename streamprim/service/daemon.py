@@ -127,7 +127,7 @@ async def serve(
     # first frame or segment
     took = await warm_up_async(
         lambda: log.info(
-            "compiling the per-frame kernels (once per install: about half a minute) ..."
+            "compiling the per-frame kernels (once per install: about a minute) ..."
         )
     )
     if took > COMPILE_NOTICE_S:

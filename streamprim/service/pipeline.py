@@ -404,7 +404,7 @@ install, or after numba's cache was cleared): :func:`warm_up_async` says so."""
 async def warm_up_async(notice: Callable[[], None] | None = None) -> float:
     """:func:`warm_up` in a worker thread, so that the event loop goes on meanwhile; calls
     ``notice`` once if it is still running after :data:`COMPILE_NOTICE_S` (it is compiling:
-    about half a minute on a 2-core machine, once per install). Returns the seconds taken."""
+    about a minute on a 2-core machine, once per install). Returns the seconds taken."""
     t0 = time.perf_counter()
     task = asyncio.ensure_future(asyncio.to_thread(warm_up))
     done, _ = await asyncio.wait({task}, timeout=COMPILE_NOTICE_S)
