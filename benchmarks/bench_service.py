@@ -1054,6 +1054,21 @@ def bench_service_detection(quick: bool, out: Path) -> dict[str, Any]:
     return r
 
 
+def _in_fresh_process(fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)`` in a new interpreter (``spawn``), its result returned.
+
+    Each capacity size runs in its own process: the memory per tracker is the growth of
+    the process's resident set, and in a process that ran a larger size before, the
+    allocator reuses what that one freed and the growth reads near zero (seen: 0.0003 MiB
+    a tracker, against ~0.4 in a fresh process). Nor does one run's heap and collector
+    state carry into the next's latency."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(fn, *args, **kwargs).result()
+
+
 def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
     from benchmarks._data import begin, pick
 
@@ -1065,7 +1080,9 @@ def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
     repeats = pick(1, 1, 3)
     rows = []
     for n in [*sizes[:-1], *[sizes[-1]] * repeats]:
-        r = capacity(n, seconds=pick(16.0, 30.0, 45.0), warmup_s=pick(6.0, 8.0, 12.0))
+        r = _in_fresh_process(
+            capacity, n, seconds=pick(16.0, 30.0, 45.0), warmup_s=pick(6.0, 8.0, 12.0)
+        )
         rows.append(
             {
                 "trackers": n,
