@@ -1075,11 +1075,12 @@ def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
     begin(quick)
     # quick: one size, so that the suite's --quick run stays under two minutes; full: up to
     # the size where the core no longer keeps up (more than 5 % of the frames late)
-    sizes = pick((2,), (8,), (5, 10, 20, 30, 50, 100, 150, 200))
-    # full: the largest size three times, since one run's p99 on a shared VM is noisy
-    repeats = pick(1, 1, 3)
+    sizes = pick((2,), (8,), (5, 10, 20, 30, 50, 100, 150, 200, 300))
+    # full: the aim's size (200) three times, since one run's p99 on a shared VM is noisy;
+    # then 300, to show how much room is left
+    aim, repeats = pick(2, 8, 200), pick(1, 1, 3)
     rows = []
-    for n in [*sizes[:-1], *[sizes[-1]] * repeats]:
+    for n in [m for size in sizes for m in [size] * (repeats if size == aim else 1)]:
         r = _in_fresh_process(
             capacity, n, seconds=pick(16.0, 30.0, 45.0), warmup_s=pick(6.0, 8.0, 12.0)
         )
@@ -1106,7 +1107,7 @@ def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
         for n in {row["trackers"] for row in rows}
         if all(row["p99_ms"] <= 10.0 for row in rows if row["trackers"] == n)
     ]
-    largest = [row["p99_ms"] for row in rows if row["trackers"] == rows[-1]["trackers"]]
+    at_aim = [row["p99_ms"] for row in rows if row["trackers"] == aim]
     # sustained: the core keeps up (at most 1 % of the frames more than a frame period late)
     kept = [row for row in rows if row["late_frames"] <= 0.01] or rows[:1]
     top = max(kept, key=lambda row: row["trackers"])
@@ -1119,10 +1120,10 @@ def bench_service_capacity(quick: bool, out: Path) -> dict[str, Any]:
             f"{top['p99_ms']:.1f} ms; their CPU per tracker says {per_core:.0f} trackers fill "
             f"one core"
             + (
-                f"; {len(largest)} runs of {rows[-1]['trackers']}: p99 "
-                + ", ".join(f"{x:.1f}" for x in largest)
+                f"; {len(at_aim)} runs of {aim}: p99 "
+                + ", ".join(f"{x:.1f}" for x in at_aim)
                 + " ms"
-                if len(largest) > 1
+                if len(at_aim) > 1
                 else ""
             )
         ),
