@@ -502,3 +502,34 @@ def test_the_status_refreshes_of_many_trackers_spread_over_the_interval() -> Non
     counts = np.histogram(phases, bins=10, range=(0.0, 30.0))[0]
     assert counts.max() <= 40  # 20 a bin on average: none holds twice its share
     assert TrackerPublisher(broker, "lab7", settings)._status_phase == phases[7]
+
+
+def _boom() -> None:
+    raise ValueError("a callback's own bug")
+
+
+def test_a_socket_closed_before_the_loop_watches_it_is_not_an_error(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    # aiomqtt's race at a disconnect: paho asks for the socket to be watched on a later
+    # loop turn, and it closes first. The operator's log must not show a traceback for it;
+    # any other exception in a callback must still reach the log.
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        BrokerSettings.from_url("mqtt://127.0.0.1:1").client()  # installs the handler
+        BrokerSettings.from_url("mqtt://127.0.0.1:1").client()  # once per loop
+        a, b = socket.socketpair()
+        loop.call_soon(loop.add_writer, a.fileno(), lambda: None)
+        a.close()
+        b.close()
+        await asyncio.sleep(0.01)
+        loop.call_soon(_boom)
+        await asyncio.sleep(0.01)
+
+    with caplog.at_level(logging.DEBUG):
+        asyncio.run(main())
+    errors = [r for r in caplog.records if r.levelno >= logging.ERROR]
+    assert len(errors) == 1
+    assert "_boom" in errors[0].getMessage()
+    assert any("closed before the loop could watch it" in r.getMessage() for r in caplog.records)

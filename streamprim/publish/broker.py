@@ -8,6 +8,9 @@ show the password, so it can be logged.
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import errno
+import logging
 import socket
 import ssl
 from dataclasses import dataclass, field
@@ -19,6 +22,8 @@ from streamprim.errors import BrokerError, ConfigError
 
 if TYPE_CHECKING:
     import aiomqtt
+
+log = logging.getLogger(__name__)
 
 DEFAULT_URL = "mqtt://localhost:1883"
 Protocol = Literal["5", "3.1.1"]
@@ -174,7 +179,44 @@ class BrokerSettings:
                 opened(c, userdata, sock)
 
         inner.on_socket_open = on_socket_open
+        with contextlib.suppress(RuntimeError):  # no loop running: installed on the next
+            quiet_closed_socket_race(asyncio.get_running_loop())
         return client
+
+
+def quiet_closed_socket_race(loop: asyncio.AbstractEventLoop) -> None:
+    """Keep aiomqtt's closed-socket race out of the error log of ``loop``.
+
+    aiomqtt (2.5) asks the loop, from paho's callback, to watch the socket for writing on
+    a later turn; when the connection closes in between (a disconnect, a broker restart,
+    a daemon stopping many trackers at once), that later ``add_writer`` (or ``add_reader``)
+    meets a closed descriptor and the loop logs "Exception in callback" with an ``EBADF``
+    traceback, though nothing was lost: the socket it wanted to watch is gone. That case
+    alone becomes one debug line; every other exception goes to the handler there was
+    before (or the loop's default). Installed once per loop by :meth:`BrokerSettings.client`.
+    """
+    previous = loop.get_exception_handler()
+    if getattr(previous, "_streamprim_closed_socket", False):
+        return
+
+    def handler(lp: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
+        exc = context.get("exception")
+        cb = getattr(context.get("handle"), "_callback", None)
+        if (
+            isinstance(exc, OSError)
+            and exc.errno == errno.EBADF
+            and getattr(cb, "__self__", None) is lp
+            and getattr(cb, "__name__", "") in ("add_writer", "add_reader")
+        ):
+            log.debug("a socket closed before the loop could watch it (%s): ignored", exc)
+            return
+        if previous is not None:
+            previous(lp, context)
+        else:
+            lp.default_exception_handler(context)
+
+    handler._streamprim_closed_socket = True  # type: ignore[attr-defined]
+    loop.set_exception_handler(handler)
 
 
 def socket_has_nodelay(client: aiomqtt.Client) -> bool:
