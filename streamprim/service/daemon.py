@@ -126,9 +126,7 @@ async def serve(
     # the compiled kernels load (or compile, once per install) now, not on a tracker's
     # first frame or segment
     took = await warm_up_async(
-        lambda: log.info(
-            "compiling the per-frame kernels (once per install: about a minute) ..."
-        )
+        lambda: log.info("compiling the per-frame kernels (once per install: about a minute) ...")
     )
     if took > COMPILE_NOTICE_S:
         log.info("per-frame kernels ready after %.0f s", took)
