@@ -523,9 +523,12 @@ def test_a_socket_closed_before_the_loop_watches_it_is_not_an_error(
         loop.call_soon(loop.add_writer, a.fileno(), lambda: None)
         a.close()
         b.close()
-        await asyncio.sleep(0.01)
         loop.call_soon(_boom)
-        await asyncio.sleep(0.01)
+        # the loop runs its callbacks in the order they were scheduled: once this one has
+        # run, both above have
+        done = loop.create_future()
+        loop.call_soon(done.set_result, None)
+        await done
 
     with caplog.at_level(logging.DEBUG):
         asyncio.run(main())
