@@ -522,15 +522,9 @@ def _banked_rows(
     ik_slots = np.array(ik_s, dtype=np.int64)
     f_slots = np.array(f_s, dtype=np.int64)
     s_slots = np.array(s_s, dtype=np.int64)
-    if b == 1:  # the serial path's usual batch: the chunk's own arrays (the call only reads)
-        c = chunks[live[0]]
-        station = np.ascontiguousarray(c.station).reshape(1, 4)
-        st_t = np.ascontiguousarray(c.t, dtype=np.float64).reshape(1, 4)
-        pos = np.ascontiguousarray(c.xyz, dtype=np.float64).reshape(1, 4, 3)
-    else:
-        station = np.concatenate([chunks[i].station for i in live]).reshape(b, 4)
-        st_t = np.concatenate([chunks[i].t for i in live]).astype(np.float64).reshape(b, 4)
-        pos = np.concatenate([chunks[i].xyz for i in live]).astype(np.float64).reshape(b, 4, 3)
+    station = np.concatenate([chunks[i].station for i in live]).reshape(b, 4)
+    st_t = np.concatenate([chunks[i].t for i in live]).astype(np.float64).reshape(b, 4)
+    pos = np.concatenate([chunks[i].xyz for i in live]).astype(np.float64).reshape(b, 4, 3)
     status, raw, filtered, singular, code, length, rm, er = live_step.step_rows(
         st_t, pos, station, ik_slots, f_slots, s_slots,
         ikb.row, ikb.q, ikb.tracked, ikb.state, ikb.sfe, ikb.prev_pos, ikb.prev_st, ikb.has_prev,
