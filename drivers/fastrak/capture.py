@@ -127,18 +127,61 @@ def read_capture(path: str | os.PathLike[str]) -> Capture:
     return parse_capture(raw, path=str(p))
 
 
+MAX_HEADER_BYTES = 64 << 10
+"""Longest JSON header line read (a recorder writes a few hundred bytes)."""
+MAX_HEADER_DEPTH = 16
+"""Deepest nesting of arrays and objects accepted in the JSON header (the recorder's is 2)."""
+
+
+def _nesting(text: bytes) -> int:
+    """The deepest ``[``/``{`` nesting of JSON text, outside strings (an upper bound of
+    what ``json.loads`` would recurse into), found without recursing."""
+    depth = deepest = 0
+    in_str = esc = False
+    for b in text:
+        if in_str:
+            if esc:
+                esc = False
+            elif b == 0x5C:  # backslash
+                esc = True
+            elif b == 0x22:
+                in_str = False
+        elif b == 0x22:
+            in_str = True
+        elif b in (0x5B, 0x7B):
+            depth += 1
+            deepest = max(deepest, depth)
+        elif b in (0x5D, 0x7D):
+            depth -= 1
+    return deepest
+
+
 def parse_capture(raw: bytes, *, path: str | None = None) -> Capture:
     if not raw.startswith(MAGIC):
         return Capture(
             {}, raw, np.array([0], np.int64), np.array([len(raw)], np.int64), np.array([math.nan]),
             np.array([RX], np.uint8), plain=True, path=path,
         )  # fmt: skip
-    end = raw.find(b"\n", len(MAGIC))
+    end = raw.find(b"\n", len(MAGIC), len(MAGIC) + MAX_HEADER_BYTES + 1)
     if end < 0:
+        if len(raw) > len(MAGIC) + MAX_HEADER_BYTES:
+            raise CaptureError(
+                f"header line (JSON) is longer than {MAX_HEADER_BYTES} bytes",
+                path=path,
+                offset=len(MAGIC),
+            )
         raise CaptureError("header line (JSON) is not terminated", path=path, offset=len(MAGIC))
+    text = raw[len(MAGIC) : end]
+    depth = _nesting(text)
+    if depth > MAX_HEADER_DEPTH:
+        raise CaptureError(
+            f"header line (JSON) is nested {depth} deep; at most {MAX_HEADER_DEPTH} allowed",
+            path=path,
+            offset=len(MAGIC),
+        )
     try:
-        meta = json.loads(raw[len(MAGIC) : end].decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        meta = json.loads(text.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise CaptureError(f"header line is not JSON: {exc}", path=path, offset=len(MAGIC)) from exc
     if not isinstance(meta, dict):
         raise CaptureError("header line must be a JSON object", path=path, offset=len(MAGIC))
@@ -246,7 +289,11 @@ class DecodedCapture:
     t0: float = math.nan
 
 
-def settings_from_metadata(meta: dict[str, Any]) -> dict[str, Any]:
+MIN_BAUD, MAX_BAUD = 300, 10_000_000
+"""Line rates a capture header may give (the FASTRAK's go from 300 to 115,200 baud)."""
+
+
+def settings_from_metadata(meta: dict[str, Any], *, path: str | None = None) -> dict[str, Any]:
     """The decoder settings a capture's JSON header records (empty for a plain dump)."""
     out: dict[str, Any] = {}
     try:
@@ -261,9 +308,19 @@ def settings_from_metadata(meta: dict[str, Any]) -> dict[str, Any]:
         if "stations" in meta:
             out["stations"] = tuple(int(s) for s in meta["stations"])
         if "baud" in meta:
-            out["baud"] = int(meta["baud"])
-    except (ValueError, TypeError, FastrakError) as exc:
-        raise CaptureError(f"capture header has an unusable setting: {exc}") from exc
+            baud = meta["baud"]
+            if (
+                isinstance(baud, bool)
+                or not isinstance(baud, int)
+                or not MIN_BAUD <= baud <= MAX_BAUD
+            ):
+                raise ValueError(
+                    f"baud must be an integer {MIN_BAUD}..{MAX_BAUD} (bits per second); "
+                    f"got {baud!r}"
+                )
+            out["baud"] = baud
+    except (ValueError, TypeError, OverflowError, FastrakError) as exc:
+        raise CaptureError(f"capture header has an unusable setting: {exc}", path=path) from exc
     return out
 
 
@@ -291,7 +348,7 @@ def decode_capture(
     they were, so damage leaves a gap rather than shifting what follows.
     """
     cap = capture if isinstance(capture, Capture) else read_capture(capture)
-    meta = settings_from_metadata(cap.metadata)
+    meta = settings_from_metadata(cap.metadata, path=cap.path)
     fmt: Format = format or meta.get("format", Format.ASCII)
     un: Units = units or meta.get("units", Units.INCHES)
     lists: OutputList | dict[int, OutputList]
@@ -302,7 +359,7 @@ def decode_capture(
     else:
         lists = meta.get("output_lists", OutputList((2, 4, 1)))
     st: tuple[int, ...] | None = stations or meta.get("stations")
-    baud = int(meta.get("baud", 115200))
+    baud: int = meta.get("baud", 115200)
     data, sizes, times = cap.received_columns()
     timed = bool(len(sizes)) and bool(np.isfinite(times).all())
     # the reads go to the decoder a few MB at a time: batch j, the reads starting in
