@@ -63,6 +63,14 @@ QUATERNION_COLUMNS: tuple[str, ...] = ("q0", "q1", "q2", "q3")
 UNITS_TO_CM: dict[str, float] = {"cm": 1.0, "in": 2.54, "mm": 0.1, "m": 100.0}
 """Length units the ``# units=`` metadata may name, and their size in cm."""
 
+POSITION_LIMIT_CM = 1000.0
+"""Default bound on each position coordinate read from a recording (cm, either sign): a
+FASTRAK measures to about 300 cm from its source (long-range sources a few metres more), a
+motion-capture room is a few metres across; anything beyond 10 m is damage, not motion."""
+
+DATA_METADATA = frozenset({"units", "stations"})
+"""Metadata keys that change how data lines read: they must come before the first one."""
+
 
 def columns_for(kind: OrientationKind | None) -> tuple[str, ...]:
     """The CSV columns of a recording with this orientation kind."""
@@ -404,8 +412,25 @@ def _metadata_line(stripped: str, metadata: dict[str, str]) -> None:
         metadata[k.strip()] = v.strip()
 
 
-def _split_lines(text: str) -> tuple[dict[str, str], int | None, str, list[str], list[int]]:
-    """Every line: metadata, the header's index and text, the data lines and their numbers."""
+def _refuse_late_metadata(stripped: str, path: str, line: int) -> None:
+    body = stripped[1:].strip()
+    key = body.split("=", 1)[0].strip().lower() if "=" in body else ""
+    if key in DATA_METADATA:
+        raise RecordingError(
+            f"metadata {body!r} after data lines: {key} must be set before the first data "
+            "line (it would change how the lines before it read)",
+            path=path,
+            line=line,
+            field=key,
+        )
+
+
+def _split_lines(
+    text: str, path: str = "<string>"
+) -> tuple[dict[str, str], int | None, str, list[str], list[int]]:
+    """Every line: metadata, the header's index and text, the data lines and their numbers.
+
+    ``units`` or ``stations`` metadata after a data line is a :class:`RecordingError`."""
     metadata: dict[str, str] = {}
     header_at: int | None = None
     header = ""
@@ -416,6 +441,8 @@ def _split_lines(text: str) -> tuple[dict[str, str], int | None, str, list[str],
         if not stripped:
             continue
         if stripped[0] == "#":
+            if data:
+                _refuse_late_metadata(stripped, path, i + 1)
             _metadata_line(stripped, metadata)
             continue
         if header_at is None:
@@ -454,8 +481,19 @@ def _split_head(text: str) -> tuple[dict[str, str], int, str, int] | None:
         pos, i = nl + 1, i + 1
 
 
-def parse_recording(text: str, *, source: str = "<string>", skip_bad: bool = False) -> Recording:
-    """Parse recording CSV text (see the module docstring); ``source`` names it in errors."""
+def parse_recording(
+    text: str,
+    *,
+    source: str = "<string>",
+    skip_bad: bool = False,
+    position_limit_cm: float = POSITION_LIMIT_CM,
+) -> Recording:
+    """Parse recording CSV text (see the module docstring); ``source`` names it in errors.
+
+    A position coordinate beyond ``position_limit_cm`` (either sign, after conversion to
+    cm) is a bad line like an unparsable one (``math.inf``: no bound)."""
+    if not position_limit_cm > 0:
+        raise RecordingError(f"position_limit_cm must be > 0; got {position_limit_cm!r}")
     path = source
     head = _split_head(text)
     arr: FloatArray | None = None
@@ -470,7 +508,7 @@ def parse_recording(text: str, *, source: str = "<string>", skip_bad: bool = Fal
         n_data = len(arr)
     else:
         # the general path: blank lines, comments among the data, bad lines
-        metadata, found, header, data, data_ln = _split_lines(text)
+        metadata, found, header, data, data_ln = _split_lines(text, path)
         if found is None:
             raise RecordingError(
                 "no header line: expected t,station,x,y,z (the file has no data either)",
@@ -518,7 +556,9 @@ def parse_recording(text: str, *, source: str = "<string>", skip_bad: bool = Fal
                 parse_problem = problems[0]
                 problems = []
 
-    rec_problems, keep = _row_checks(arr, columns, lines, metadata)
+    rec_problems, keep = _row_checks(
+        arr, columns, lines, metadata, position_limit=position_limit_cm / scale, scale=scale
+    )
     problems += rec_problems
     if not skip_bad and (problems or parse_problem is not None):
         cands = problems + ([parse_problem] if parse_problem is not None else [])
@@ -615,9 +655,17 @@ def _frame_problem_before(
 
 
 def _row_checks(
-    arr: FloatArray, columns: tuple[str, ...], lines: NDArray[np.intp], metadata: dict[str, str]
+    arr: FloatArray,
+    columns: tuple[str, ...],
+    lines: NDArray[np.intp],
+    metadata: dict[str, str],
+    *,
+    position_limit: float = math.inf,
+    scale: float = 1.0,
 ) -> tuple[list[_Problem], NDArray[np.bool_]]:
-    """Vectorised per-row checks on parsed values: finite, station, time order.
+    """Vectorised per-row checks on parsed values: finite, position within
+    ``position_limit`` (the file's units; ``scale`` converts them to cm for the message),
+    station, time order.
 
     Returns the first problem of each kind and the mask of rows to keep.
     """
@@ -637,6 +685,21 @@ def _row_checks(
             )
         )
         keep &= ~bad_rows
+    if math.isfinite(position_limit):
+        far = keep[:, None] & (np.abs(arr[:, 2:5]) > position_limit)
+        if far.any():
+            bad_rows = far.any(axis=1)
+            r = int(np.flatnonzero(bad_rows)[0])
+            c = int(np.flatnonzero(far[r])[0])
+            problems.append(
+                _Problem(
+                    int(lines[r]),
+                    columns[2 + c],
+                    f"position {float(arr[r, 2 + c]) * scale!r} cm is outside the tracker's "
+                    f"range of ±{position_limit * scale:g} cm",
+                )
+            )
+            keep &= ~bad_rows
     st = arr[:, 1]
     limit = MAX_STATIONS
     if "stations" in metadata:
@@ -679,10 +742,16 @@ def _fmt(v: float) -> str:
     return str(int(v)) if math.isfinite(v) and v == int(v) else repr(float(v))
 
 
-def read_recording(path: str | os.PathLike[str], *, skip_bad: bool = False) -> Recording:
+def read_recording(
+    path: str | os.PathLike[str],
+    *,
+    skip_bad: bool = False,
+    position_limit_cm: float = POSITION_LIMIT_CM,
+) -> Recording:
     """Read a recording CSV file (the contract in ``docs/recordings.md``).
 
-    Positions are returned in cm whatever the file's ``# units``. Raises
+    Positions are returned in cm whatever the file's ``# units``; a coordinate beyond
+    ``position_limit_cm`` is a bad line. Raises
     :class:`RecordingError` naming file, line, field and value on the first bad line, unless
     ``skip_bad``: then bad lines and incomplete frames are dropped and counted in
     :attr:`Recording.skipped` (and logged).
@@ -699,7 +768,9 @@ def read_recording(path: str | os.PathLike[str], *, skip_bad: bool = False) -> R
         raise RecordingError(
             f"not UTF-8 text (byte {raw[exc.start]:#04x} at offset {exc.start})", path=p, line=line
         ) from exc
-    return parse_recording(text, source=str(p), skip_bad=skip_bad)
+    return parse_recording(
+        text, source=str(p), skip_bad=skip_bad, position_limit_cm=position_limit_cm
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -765,6 +836,7 @@ __all__ = [
     "BASE_COLUMNS",
     "EULER_COLUMNS",
     "MAX_STATIONS",
+    "POSITION_LIMIT_CM",
     "QUATERNION_COLUMNS",
     "UNITS_TO_CM",
     "FrameGroups",

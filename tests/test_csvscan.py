@@ -161,5 +161,5 @@ def test_more_long_numbers_than_lines_read_the_same() -> None:
     # more tokens that need float() than there are lines: the scan makes room for them
     lines = [f"{i / 30!r},1,1e-30,2.5e-31,-7e+40" for i in range(40)]
     expect_same(lines, 5)
-    rec = parse_recording("t,station,x,y,z\n" + "\n".join(lines) + "\n")
+    rec = parse_recording("t,station,x,y,z\n" + "\n".join(lines) + "\n", position_limit_cm=math.inf)
     assert rec.xyz[0].tolist() == [1e-30, 2.5e-31, -7e40]

@@ -3,6 +3,7 @@ captures as recordings."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -381,7 +382,7 @@ def recordings(draw: st.DrawFn) -> Recording:
 @given(recordings())
 def test_round_trip_property(rec: Recording) -> None:
     text = format_recording(rec)
-    back = parse_recording(text)
+    back = parse_recording(text, position_limit_cm=math.inf)  # any double round-trips
     assert_same(rec, back)
     assert {k: v for k, v in back.metadata.items() if k != "units"} == rec.metadata
     if len(rec):
