@@ -287,6 +287,13 @@ class DecodedCapture:
     timed: bool
     capture: Capture
     t0: float = math.nan
+    phantom_stations: dict[int, int] = dataclasses.field(default_factory=dict)
+    """Stations found in so few records that they are damaged station digits (station ->
+    records), when the stations were inferred: those records are left out."""
+
+    @property
+    def phantom_records(self) -> int:
+        return sum(self.phantom_stations.values())
 
 
 MIN_BAUD, MAX_BAUD = 300, 10_000_000
@@ -385,8 +392,9 @@ def decode_capture(
         return RecordTable.concatenate(parts, dec.units), dec.stats, dec
 
     table, stats, dec = run(st)
+    phantom: dict[int, int] = {}
     if st is None and len(table):
-        seen = tuple(int(s) for s in np.unique(table.station))
+        seen, phantom = infer_stations(table.station)
         if seen != tuple(dec.formats):
             table, stats, dec = run(seen)
     t0 = math.nan
@@ -397,7 +405,27 @@ def decode_capture(
             table = dataclasses.replace(table, t=t - t0)
         else:
             table = dataclasses.replace(table, t=_tick_times(table, dec))
-    return DecodedCapture(table, stats, dict(dec.formats), timed, cap, t0)
+    return DecodedCapture(table, stats, dict(dec.formats), timed, cap, t0, phantom)
+
+
+PHANTOM_SHARE = 0.05
+"""A station with fewer records than this share of the most frequent station's is taken for
+damaged station digits (a FASTRAK reports every active station once a cycle, so the real
+ones come in nearly equal numbers)."""
+
+
+def infer_stations(station: NDArray[np.int8]) -> tuple[tuple[int, ...], dict[int, int]]:
+    """The stations a capture really has, from its records' station digits: ``(stations,
+    phantoms)``, ``phantoms`` mapping each station dropped as damage to its record count.
+
+    A flipped station digit makes a record of a station that does not exist; a few hundred
+    of them among thousands must not make every real frame look incomplete."""
+    values, counts = np.unique(station, return_counts=True)
+    if not len(values):
+        return (), {}
+    real = counts >= PHANTOM_SHARE * counts.max()
+    phantoms = {int(v): int(c) for v, c in zip(values[~real], counts[~real], strict=True)}
+    return tuple(int(v) for v in values[real]), phantoms
 
 
 def _tick_times(table: RecordTable, dec: Decoder) -> NDArray[np.float64]:
@@ -423,6 +451,7 @@ __all__ = [
     "Chunk",
     "DecodedCapture",
     "decode_capture",
+    "infer_stations",
     "parse_capture",
     "read_capture",
     "settings_from_metadata",

@@ -116,6 +116,12 @@ def summary(dec: DecodedCapture, left: dict[str, int], rows: int) -> str:
             + ", ".join(f"'{k}' ({describe_error(k)}) {v}" for k, v in sorted(st.flagged.items()))
             + ("; left out" if left.get("flagged") else "; kept")
         )
+    if dec.phantom_stations:
+        lines.append(
+            f"left out {dec.phantom_records} records of damaged station digits ("
+            + ", ".join(f"station {s}: {n}" for s, n in sorted(dec.phantom_stations.items()))
+            + ")"
+        )
     if left.get("incomplete_frames"):
         lines.append(f"left out {left['incomplete_frames']} rows of incomplete frames")
     if dec.capture.truncated_bytes:
