@@ -41,6 +41,42 @@ if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 REAL_CAPTURE = SHARED / "data" / "fastrak" / "capture-2013-09-28.raw"
+MOCAP = SHARED / "data" / "mocap"
+
+
+def under_ci() -> bool:
+    """Whether this run is CI's (``CI`` set to anything but empty, ``0`` or ``false``), where
+    a test that cannot find what it needs fails instead of skipping."""
+    return os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+
+
+def missing(what: str, fix: str, *, required: bool = False) -> None:
+    """Skip the test for lack of ``what`` on a developer's machine; fail it under CI (or
+    when ``required``): there, everything the suite needs must be there."""
+    if required or under_ci():
+        pytest.fail(f"{what} (required under CI: {fix})", pytrace=False)
+    pytest.skip(f"{what} ({fix})", allow_module_level=True)
+
+
+def require_shared(path: Path) -> Path:
+    """``path`` in ``../shared`` (the FASTRAK captures, the mocap sets), or skip (fail
+    under CI)."""
+    if not path.exists():
+        missing(
+            f"shared data not found at {path}",
+            "it lives in ../shared, beside the checkout",
+        )
+    return path
+
+
+def require_mosquitto() -> None:
+    """The Mosquitto binary, or skip (fail under CI or with STREAMPRIM_REQUIRE_MOSQUITTO)."""
+    if not mosquitto_available():
+        missing(
+            "mosquitto binary not found",
+            "install the 'mosquitto' package",
+            required=bool(os.environ.get("STREAMPRIM_REQUIRE_MOSQUITTO")),
+        )
 
 
 def wait_until(
@@ -159,11 +195,8 @@ def mosquitto_available() -> bool:
 
 @pytest.fixture
 def mosquitto(tmp_path: Path) -> Iterator[Mosquitto]:
-    """A fresh Mosquitto for this test. CI sets STREAMPRIM_REQUIRE_MOSQUITTO=1 so it never skips."""
-    if not mosquitto_available():
-        if os.environ.get("STREAMPRIM_REQUIRE_MOSQUITTO"):
-            pytest.fail("mosquitto binary not found but STREAMPRIM_REQUIRE_MOSQUITTO is set")
-        pytest.skip("mosquitto binary not on PATH (install the 'mosquitto' package)")
+    """A fresh Mosquitto for this test (never skipped under CI, see :func:`require_mosquitto`)."""
+    require_mosquitto()
     broker = Mosquitto(workdir=tmp_path)
     broker.start()
     try:
@@ -174,6 +207,5 @@ def mosquitto(tmp_path: Path) -> Iterator[Mosquitto]:
 
 @pytest.fixture
 def real_capture() -> Path:
-    if not REAL_CAPTURE.exists():
-        pytest.skip(f"real FASTRAK capture not found at {REAL_CAPTURE} (it lives in ../shared)")
-    return REAL_CAPTURE
+    """The FASTRAK capture in ../shared (fails under CI when missing)."""
+    return require_shared(REAL_CAPTURE)

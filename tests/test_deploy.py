@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import json
-import os
 import re
 import shlex
 import shutil
@@ -25,7 +24,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import free_port, mosquitto_available, wait_until
+from conftest import free_port, require_mosquitto, wait_until
 
 from streamprim.cli import build_parser
 
@@ -211,10 +210,7 @@ def test_every_dockerfile_command_is_a_real_subcommand() -> None:
 @pytest.mark.broker
 def test_mosquitto_conf_starts_a_broker_that_keeps_retained_messages(tmp_path: Path) -> None:
     """The shipped config, with only its port and data directory moved, runs on Mosquitto 2."""
-    if not mosquitto_available():
-        if os.environ.get("STREAMPRIM_REQUIRE_MOSQUITTO"):
-            pytest.fail("mosquitto binary not found but STREAMPRIM_REQUIRE_MOSQUITTO is set")
-        pytest.skip("mosquitto binary not on PATH")
+    require_mosquitto()
     import paho.mqtt.client as paho
 
     port = free_port()

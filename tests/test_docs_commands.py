@@ -42,7 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from conftest import Mosquitto, mosquitto_available
+from conftest import Mosquitto, require_mosquitto
 
 from streamprim.cli import build_parser
 
@@ -184,10 +184,7 @@ def test_every_streamprim_command_in_the_docs_parses(block: Block) -> None:
 
 @pytest.fixture(scope="session")
 def docs_broker(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Mosquitto]:
-    if not mosquitto_available():
-        if os.environ.get("STREAMPRIM_REQUIRE_MOSQUITTO"):
-            pytest.fail("mosquitto binary not found but STREAMPRIM_REQUIRE_MOSQUITTO is set")
-        pytest.skip("mosquitto binary not on PATH")
+    require_mosquitto()
     broker = Mosquitto(workdir=tmp_path_factory.mktemp("docs-broker"))
     broker.start()
     try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import zipfile
@@ -12,8 +13,15 @@ import numpy as np
 import pytest
 
 from streamprim.errors import ModelError
+from streamprim.primitives import model as model_module
 from streamprim.primitives.model import OnlineSettings, PrimitiveModel
-from streamprim.primitives.modelfile import FORMAT_VERSION, model_bytes, read_metadata
+from streamprim.primitives.modelfile import (
+    ARRAY_ORDER,
+    FORMAT_VERSION,
+    model_bytes,
+    model_checksum,
+    read_metadata,
+)
 from streamprim.primitives.vectors import vectorise
 
 
@@ -95,10 +103,115 @@ def test_round_trip_keeps_every_array_and_parameter(model: PrimitiveModel, saved
     np.testing.assert_array_equal(back.project(v), model.project(v))
 
 
+def _documented_checksum(members: dict[str, bytes], *, with_libraries: bool = False) -> str:
+    """The checksum as docs/training.md defines it, computed from the file's members alone:
+    SHA-256 over each array's ``name|dtype|shape|`` and bytes, in the documented order, then
+    the canonical JSON of the metadata without ``model_id``, ``checksum`` and ``libraries``
+    (format version 1 kept ``libraries`` in)."""
+    h = hashlib.sha256()
+    for name in ("mean", "eigenvalues", "components", "centroids", "cluster_sizes"):
+        a = np.load(io.BytesIO(members[f"{name}.npy"]), allow_pickle=False)
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    left_out = {"model_id", "checksum"} | (set() if with_libraries else {"libraries"})
+    body = {k: v for k, v in _meta(members).items() if k not in left_out}
+    h.update(json.dumps(body, sort_keys=True, separators=(",", ":")).encode("ascii"))
+    return h.hexdigest()
+
+
+def _members(path: Path) -> dict[str, bytes]:
+    with zipfile.ZipFile(path) as zf:
+        return {n: zf.read(n) for n in zf.namelist()}
+
+
+def test_the_file_holds_the_documented_members_checksum_and_id(
+    model: PrimitiveModel, saved: Path
+) -> None:
+    """Read with zipfile and numpy alone, the file is what docs/training.md describes."""
+    with zipfile.ZipFile(saved) as zf:
+        infos = zf.infolist()
+    assert {i.compress_type for i in infos} == {zipfile.ZIP_STORED}
+    assert {i.external_attr >> 16 for i in infos} == {0o100644}
+    members = _members(saved)
+    assert list(members) == [f"{n}.npy" for n in (*ARRAY_ORDER, "metadata")]
+    for name in ARRAY_ORDER:
+        assert np.lib.format.read_magic(io.BytesIO(members[f"{name}.npy"])) == (1, 0), name
+        a = np.load(io.BytesIO(members[f"{name}.npy"]), allow_pickle=False)
+        assert a.dtype.str == ("<i8" if name == "cluster_sizes" else "<f8"), name
+        assert np.array_equal(a, getattr(model, name + "_")), name
+    assert _meta(members)["arrays"] == {
+        "mean": {"dtype": "<f8", "shape": [400]},
+        "eigenvalues": {"dtype": "<f8", "shape": [400]},
+        "components": {"dtype": "<f8", "shape": [6, 400]},
+        "centroids": {"dtype": "<f8", "shape": [5, 6]},
+        "cluster_sizes": {"dtype": "<i8", "shape": [5]},
+    }
+    text = np.load(io.BytesIO(members["metadata.npy"])).tobytes()
+    meta = json.loads(text)
+    # canonical JSON: sorted keys, no spaces, ASCII
+    assert text == json.dumps(meta, sort_keys=True, separators=(",", ":")).encode("ascii")
+    digest = _documented_checksum(members)
+    assert meta["checksum"] == {"algorithm": "sha256", "value": digest}
+    assert meta["model_id"] == "sp-" + digest[:12] == model.model_id
+    assert model_checksum(model) == digest
+    assert int(np.sum(model.cluster_sizes_)) == 40  # every training segment in one cluster
+
+
+def test_a_library_version_changes_neither_the_id_nor_the_checksum(
+    model: PrimitiveModel, saved: Path, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """A numpy (scipy, scikit-learn, Python) release that computes the same numbers is the
+    same model: the versions are kept in the file as information, outside the checksum."""
+    real = model_module.library_versions()
+    monkeypatch.setattr(
+        model_module,
+        "library_versions",
+        lambda: {**real, "numpy": "99.0.0", "scikit-learn": "99.1", "python": "3.99.0"},
+    )
+    other = PrimitiveModel(**model.get_params()).fit(_data())
+    other.training_set = model.training_set
+    assert other.libraries_["numpy"] == "99.0.0"
+    assert other.model_id == model.model_id
+    assert model_checksum(other) == model_checksum(model)
+    path = other.save(tmp_path / "other.npz")
+    assert path.read_bytes() != saved.read_bytes()  # the versions are in the file ...
+    back = PrimitiveModel.load(path)  # ... and it loads: they are not checked
+    assert back.model_id == model.model_id
+    assert back.libraries_["numpy"] == "99.0.0"
+    assert read_metadata(path)["libraries"]["numpy"] == "99.0.0"
+
+
+def test_a_format_version_1_file_still_loads(model: PrimitiveModel, saved: Path) -> None:
+    """Version 1 files (whose checksum also covered the library versions) load, with the id
+    they carry; changing their libraries is still an altered file."""
+
+    def as_v1(members: dict[str, bytes]) -> None:
+        meta = _meta(members)
+        meta["format_version"] = 1
+        _set_meta(members, meta)
+        digest = _documented_checksum(members, with_libraries=True)
+        meta["checksum"] = {"algorithm": "sha256", "value": digest}
+        meta["model_id"] = "sp-" + digest[:12]
+        _set_meta(members, meta)
+
+    old = _rewrite(saved, as_v1)
+    back = PrimitiveModel.load(old)
+    assert back.model_id == read_metadata(old)["model_id"] != model.model_id
+    np.testing.assert_array_equal(back.centroids_, model.centroids_)
+
+    def bump_numpy(members: dict[str, bytes]) -> None:
+        meta = _meta(members)
+        meta["libraries"]["numpy"] = "99.0.0"  # type: ignore[index]
+        _set_meta(members, meta)
+
+    with pytest.raises(ModelError, match="checksum mismatch"):
+        PrimitiveModel.load(_rewrite(old, bump_numpy))
+
+
 def test_same_model_same_bytes_and_resaving_a_loaded_model_changes_nothing(
     model: PrimitiveModel, saved: Path, tmp_path: Path
 ) -> None:
-    assert model_bytes(model) == saved.read_bytes()
+    """Two fits of the same data give the same bytes; loading and saving keeps them."""
     again = PrimitiveModel(**model.get_params()).fit(_data())
     again.training_set = model.training_set
     assert model_bytes(again) == saved.read_bytes()
@@ -177,7 +290,7 @@ def _tampered(members: dict[str, bytes]) -> None:
 @pytest.mark.parametrize(
     ("change", "match"),
     [
-        (_version, "format version 2 is not supported.*upgrade streamprim"),
+        (_version, f"format version {FORMAT_VERSION + 1} is not supported.*upgrade streamprim"),
         (lambda m: m.pop("centroids.npy"), "missing array.*centroids.npy"),
         (lambda m: m.update({"extra.npy": m["mean.npy"]}), "unexpected member.*extra.npy"),
         (_shape, r"array 'centroids' has shape \(5, 5\), expected \(5, 6\)"),

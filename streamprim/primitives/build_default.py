@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from streamprim.primitives.model import PrimitiveModel
+from streamprim.primitives.modelfile import FORMAT_VERSION
 
 SEED = 0
 HOLD_OUT = 0.25
@@ -130,7 +131,8 @@ def model_card(model: PrimitiveModel, result: dict[str, Any], timing: dict[str, 
     lines = [
         "# The default primitive model",
         "",
-        f"Model id **{m['id']}**, file `models/default.npz` (format version 1: arrays and JSON "
+        f"Model id **{m['id']}**, file `models/default.npz` (format version {FORMAT_VERSION}: "
+        "arrays and JSON "
         "metadata in an `.npz`, no pickle; see docs/training.md). `streamprim classify`, "
         "`streamprim run` and `streamprim replay` use it when no model is given.",
         "",
@@ -147,8 +149,9 @@ def model_card(model: PrimitiveModel, result: dict[str, Any], timing: dict[str, 
         "```",
         "",
         "which is the same as `streamprim corpus --out CORPUS && streamprim train CORPUS "
-        "-o models/default.npz --hold-out 0.25 --seed 0` (same bytes on the same library "
-        "versions, listed in the file's metadata).",
+        "-o models/default.npz --hold-out 0.25 --seed 0` (the same bytes with the library "
+        "versions of `constraints.txt`, which the file's metadata lists; the model id does "
+        "not depend on them, only on the numbers they compute).",
         "",
         f"- training set: {model.training_set.get('description', '')}, "
         f"{m['training_segments']} segments"

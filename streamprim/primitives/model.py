@@ -615,7 +615,12 @@ class PrimitiveModel:
 
 
 def library_versions() -> dict[str, str]:
-    """Versions of the libraries that shape a fitted model (stored in the model file)."""
+    """Versions of the libraries that shape a fitted model.
+
+    Stored in the model file as information, outside its checksum and model id: a release
+    that computes the same numbers leaves the model what it was (and one that does not
+    changes the arrays, hence the id).
+    """
     import platform
 
     import scipy

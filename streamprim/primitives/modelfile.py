@@ -1,6 +1,6 @@
 """The model file: a safe, reproducible ``.npz`` (no pickle anywhere).
 
-Layout (format version 1). The file is an uncompressed zip archive that ``numpy.load``
+Layout (format version 2). The file is an uncompressed zip archive that ``numpy.load``
 opens as an ``.npz`` with ``allow_pickle=False``; its members, always in this order:
 
 =================  ===========  ===========================================================
@@ -24,6 +24,12 @@ description and hash of the training set: recording names and a SHA-256 of their
 contents, never absolute paths), ``metrics`` (the paper's tables on the training set),
 ``libraries`` (versions of streamprim, Python, numpy, scipy, scikit-learn) and ``arrays``
 (dtype and shape of each member, for readers).
+
+What the checksum and the model id cover: the arrays and all the metadata except
+``model_id``, ``checksum`` and ``libraries``. The library versions are information about the
+build, not part of the model: a numpy, scipy or scikit-learn release that gives the same
+numbers gives the same model id (format version 1, written before version 2, covered
+``libraries`` too; :func:`load_model` still reads it and checks it that way).
 
 Reproducible to the byte: members are written in a fixed order with a fixed timestamp
 (1980-01-01 00:00:00, the zip epoch), fixed permissions and no compression; the JSON has
@@ -57,7 +63,12 @@ if TYPE_CHECKING:
     from streamprim.primitives.model import PrimitiveModel
 
 FORMAT = "streamprim.model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS: tuple[int, ...] = (1, 2)
+"""Format versions :func:`load_model` reads: 1 differs from 2 only in that its checksum
+also covers the ``libraries`` metadata."""
+UNCHECKED_METADATA: tuple[str, ...] = ("model_id", "checksum", "libraries")
+"""Metadata keys outside the checksum (format version 2)."""
 ARRAY_ORDER: tuple[str, ...] = ("mean", "eigenvalues", "components", "centroids", "cluster_sizes")
 _DTYPES = {
     "mean": "<f8",
@@ -110,20 +121,24 @@ def _canonical_json(obj: Any) -> bytes:
         raise ModelError(f"model metadata cannot be written as JSON: {exc}") from exc
 
 
-def _checksum(arrays: dict[str, NDArray[Any]], meta: dict[str, Any]) -> str:
+def _checksum(
+    arrays: dict[str, NDArray[Any]], meta: dict[str, Any], version: int = FORMAT_VERSION
+) -> str:
     h = hashlib.sha256()
     for name in ARRAY_ORDER:
         a = arrays[name]
         h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
         h.update(np.ascontiguousarray(a).tobytes())
-    body = {k: v for k, v in meta.items() if k not in ("model_id", "checksum")}
+    left_out = UNCHECKED_METADATA if version >= 2 else ("model_id", "checksum")
+    body = {k: v for k, v in meta.items() if k not in left_out}
     h.update(_canonical_json(body))
     return h.hexdigest()
 
 
 def model_checksum(model: PrimitiveModel) -> str:
     """SHA-256 (hex) over the arrays (name, dtype, shape, bytes, in :data:`ARRAY_ORDER`) and
-    the canonical JSON of the metadata without ``model_id`` and ``checksum``."""
+    the canonical JSON of the metadata without ``model_id``, ``checksum`` and ``libraries``
+    (:data:`UNCHECKED_METADATA`)."""
     arrays = _arrays(model)
     return _checksum(arrays, _metadata(model, arrays))
 
@@ -239,11 +254,12 @@ def load_model(path: str | Path) -> PrimitiveModel:
     version = meta.get("format_version")
     if isinstance(version, bool) or not isinstance(version, int):
         raise fail(f"metadata 'format_version': expected an integer, got {version!r}")
-    if version != FORMAT_VERSION:
+    if version not in READABLE_VERSIONS:
         newer = version > FORMAT_VERSION
+        readable = " and ".join(str(v) for v in READABLE_VERSIONS)
         raise fail(
             f"model format version {version} is not supported (this streamprim reads "
-            f"version {FORMAT_VERSION}{'; upgrade streamprim' if newer else ''})"
+            f"versions {readable}{'; upgrade streamprim' if newer else ''})"
         )
     try:
         params = _need(meta, "params", dict, "")
@@ -259,6 +275,13 @@ def load_model(path: str | Path) -> PrimitiveModel:
         digest = _need(checksum, "value", str, "checksum.")
         model_id = _need(meta, "model_id", str, "")
         online = OnlineSettings.from_dict(_need(meta, "online", dict, ""))
+        libraries = meta.get("libraries", {})
+        if not isinstance(libraries, dict) or not all(
+            isinstance(v, str) and len(v) <= 100 for v in libraries.values()
+        ):
+            raise ModelError(
+                f"metadata libraries: expected an object of version strings, got {libraries!r:.60}"
+            )
     except ModelError as exc:
         raise fail(str(exc)) from None
     if pc not in POSITION_CORRECTIONS:
@@ -286,7 +309,7 @@ def load_model(path: str | Path) -> PrimitiveModel:
             raise fail(f"array {name!r} contains NaN or infinity")
     if not (threshold >= 0 and np.isfinite(threshold)):
         raise fail(f"known.threshold {threshold!r}: expected a finite number >= 0")
-    actual = _checksum(arrays, meta)
+    actual = _checksum(arrays, meta, version)
     if actual != digest:
         raise fail(
             f"checksum mismatch: the file says {digest[:16]}..., its content gives "
@@ -320,7 +343,7 @@ def load_model(path: str | Path) -> PrimitiveModel:
     model.known_rule_ = {k2: v for k2, v in known.items() if k2 not in ("threshold", "unit")}
     model.training_set = dict(training.get("set", {}))
     model.training_metrics = dict(meta.get("metrics", {}))
-    model.libraries_ = dict(meta.get("libraries", {}))
+    model.libraries_ = {str(k): v for k, v in libraries.items()}
     model.loaded_model_id_ = model_id
     model.source_path_ = path
     return model
