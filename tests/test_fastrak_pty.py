@@ -1,7 +1,9 @@
 """The emulator on a real pseudo-terminal, through the driver, in real time (a few seconds).
 
 Counts are compared with the emulator's own counters (what it sent), never with the wall
-clock, so a slow machine makes these tests slower, not flaky.
+clock, so a slow machine makes these tests slower, not flaky. What ends an asyncio read (a
+whole cycle, or the hold timer) is read off the read's own timer (:func:`hold_timers`),
+not off how long the read took.
 """
 
 from __future__ import annotations
@@ -13,7 +15,9 @@ import tty
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
+import fastrak.transport as transport
 import numpy as np
 import pytest
 from fastrak.emulator import EmulatorConfig, FastrakDevice, Motion, PtyEmulator, parse_faults
@@ -69,6 +73,17 @@ def make(rigs: list[PtyRig], tmp: Path, stations: int, faults: str = "") -> PtyR
     return r
 
 
+def sent_from(rig: PtyRig, got: list[bytes], since: int) -> int:
+    """Where in what the device sent (its log) the records ``got`` begin, at or after
+    ``since`` less one cycle: the device may send a record between the moment it is asked
+    how many it has sent and the reader's first read, and whichever comes first is a race."""
+    log = rig.clean()
+    for i in range(max(0, since - rig.dev.config.stations), len(log) - len(got) + 1):
+        if log[i : i + len(got)] == got:
+            return i
+    pytest.fail(f"the {len(got)} records read are not a run of what the device sent")
+
+
 def in_order(sub: list[bytes], full: list[bytes]) -> bool:
     it = iter(full)
     return all(any(x == y for y in it) for x in sub)
@@ -85,6 +100,28 @@ def read_until(trk: Fastrak, done: object, limit_s: float = 30.0) -> list[Record
     return out
 
 
+def hold_timers(loop: asyncio.AbstractEventLoop) -> list[list[Any]]:
+    """Record the timer of each asyncio port read on ``loop``: ``[delay_s, fired]`` per read,
+    ``fired`` turning True when that timer (the hold, or the read's wait) ended the read."""
+    timers: list[list[Any]] = []
+    real = loop.call_later
+
+    def call_later(delay: float, callback: Any, *args: Any, **kw: Any) -> asyncio.TimerHandle:
+        if callback is not transport._resolve:
+            return real(delay, callback, *args, **kw)
+        entry = [delay, False]
+        timers.append(entry)
+
+        def fire(*a: Any) -> None:
+            entry[1] = True
+            callback(*a)
+
+        return real(delay, fire, *args, **kw)
+
+    loop.call_later = call_later  # type: ignore[method-assign]
+    return timers
+
+
 def test_streams_on_a_real_pty_at_the_per_station_rate(
     pty_rig: list[PtyRig], tmp_path: Path
 ) -> None:
@@ -96,8 +133,7 @@ def test_streams_on_a_real_pty_at_the_per_station_rate(
     recs = read_until(trk, lambda got: len(got) >= 240)
     trk.close()
     # every record the device produced since C arrived, in order, one station per tick
-    sent = r.clean()[first : first + len(recs)]
-    assert [x.raw for x in recs] == sent
+    first = sent_from(r, [x.raw for x in recs], first)
     counts = np.bincount([x.station for x in recs], minlength=5)[1:]
     assert counts.max() - counts.min() <= 1
     ticks = np.round(
@@ -163,29 +199,37 @@ def test_asyncio_transport_on_a_real_pty_reconnects(pty_rig: list[PtyRig], tmp_p
 
 
 def test_asyncio_reads_come_a_whole_measurement_cycle_at_a_time(
-    pty_rig: list[PtyRig], tmp_path: Path
+    pty_rig: list[PtyRig], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # the device sends one record per 1/120 s tick; a reader woken per record would wake
-    # four times per frame with four receivers: reads end with the last station's record
+    # four times per frame with four receivers: a read is handed over when the last
+    # station's record is in. With the hold (and the read's wait) far longer than the test,
+    # only that can end a read: no timer fires, and every read ends at a cycle's end (or,
+    # where the pty joined the next cycle's first records to it, just after)
+    monkeypatch.setattr(transport, "CYCLE_HOLD", 3600.0)  # 120 s for four receivers
     r = make(pty_rig, tmp_path, 4)
 
-    async def main() -> tuple[list[list[Record]], AsyncFastrak, int]:
-        trk = AsyncFastrak(r.config(watchdog_s=2.0))
+    async def main() -> tuple[list[list[Record]], AsyncFastrak, int, list[list[Any]]]:
+        trk = AsyncFastrak(r.config(watchdog_s=2.0, read_timeout_s=120.0))
         reads: list[list[Record]] = []
-        end = time.monotonic() + 30
-        async with trk:
+        async with trk:  # opened: the device streams
             first = r.dev.records_sent
-            while sum(map(len, reads)) < 240 and time.monotonic() < end:
-                got = await trk.read(timeout=0.5)
-                if got:
-                    reads.append(got)
-        return reads, trk, first
+            timers = hold_timers(asyncio.get_running_loop())
+            while sum(map(len, reads)) < 240:
+                got = await trk.read(timeout=120.0)
+                assert got, "a read ended with nothing"
+                reads.append(got)
+        return reads, trk, first, timers
 
-    reads, trk, first = asyncio.run(main())
+    reads, trk, first, timers = asyncio.run(main())
     recs = [x for read in reads for x in read]
-    assert [x.raw for x in recs] == r.clean()[first : first + len(recs)]  # none lost
-    whole = [read for read in reads if [x.station for x in read] == [1, 2, 3, 4]]
-    assert len(whole) >= 0.8 * len(reads), [[x.station for x in read] for read in reads]
+    sent_from(r, [x.raw for x in recs], first)  # none lost: a run of what was sent
+    assert [entry for entry in timers if entry[1]] == []  # no read ended by a timer
+    for read in reads:
+        stations = [x.station for x in read]
+        assert 4 in stations, stations
+        after = stations[max(i for i, st in enumerate(stations) if st == 4) + 1 :]
+        assert after == [1, 2, 3][: len(after)], stations
     assert trk.decoder.stats.rejected_total == 0
 
 
@@ -206,18 +250,19 @@ def test_an_incomplete_cycle_is_handed_over_after_the_hold(tmp_path: Path) -> No
     fmt = RecordFormat(OutputList((2, 1)), Format.ASCII, Units.CM)
     rec = {s: encode_record(s, (1.0 * s, 2.0, 3.0), fmt) for s in (1, 2, 3, 4)}
 
-    async def main() -> list[tuple[bytes, float]]:
+    async def main() -> list[tuple[bytes, list[list[Any]]]]:
         loop = asyncio.get_running_loop()
         port = _AsyncPort(open_port(path, timeout=0.05), SystemClock(), loop)
         await port.start()
-        got: list[tuple[bytes, float]] = []
+        got: list[tuple[bytes, list[list[Any]]]] = []
+        timers = hold_timers(loop)
 
         async def read(writes: list[bytes], wait_s: float) -> None:
             for k, data in enumerate(writes):
                 loop.call_later(0.005 * (k + 1), os.write, master, data)
-            t0 = time.monotonic()
+            del timers[:]
             chunks = await port.read(wait_s)
-            got.append((b"".join(d for _, d in chunks), time.monotonic() - t0))
+            got.append((b"".join(d for _, d in chunks), [list(t) for t in timers]))
 
         try:
             # station 1 alone (the rest of the cycle lost): handed over at the hold, not at
@@ -236,15 +281,17 @@ def test_an_incomplete_cycle_is_handed_over_after_the_hold(tmp_path: Path) -> No
             port.close()
 
     try:
-        (alone, waited), *cycles = asyncio.run(main())
+        (alone, alone_timers), *cycles = asyncio.run(main())
     finally:
         os.close(master)
         os.close(slave)
     assert alone == rec[1]
-    assert 0.8 * cyc.hold_s <= waited < 1.0
+    # one timer, the hold (shorter than the read's 2 s wait), and it is what ended the read
+    assert alone_timers == [[cyc.hold_s, True]]
     assert [data for data, _ in cycles] == [
         rec[2] + rec[3] + rec[4],
         rec[1] + rec[2] + rec[3] + rec[4] + rec[1][:5],
         rec[1][5:] + rec[2] + rec[3] + rec[4],
     ]
-    assert all(took < 15.0 for _, took in cycles)  # woken by the cycle, not the hold
+    # woken by the cycle: each read's 30 s hold was set and never fired
+    assert [timers for _, timers in cycles] == [[[30.0, False]]] * 3

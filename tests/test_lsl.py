@@ -3,18 +3,25 @@
 from __future__ import annotations
 
 import json
+import os
+import threading
 import time
 import uuid
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from conftest import missing
 
 from streamprim.messages import SegmentMessage
 
-pylsl = pytest.importorskip("pylsl")
+try:
+    import pylsl
+except ImportError as exc:  # pragma: no cover - the test extra installs it
+    missing(f"pylsl cannot be imported ({exc})", "pip install -e '.[lsl]'")
 
-from streamprim.publish.lsl import JOINTS, LslClock, LslOutlets  # noqa: E402
+from streamprim.publish.lsl import JOINTS, LslClock, LslOutlets
 
 
 def _inlet(source_id: str) -> Any:
@@ -128,77 +135,85 @@ def test_default_clock_is_lsl_local_clock(tracker: str) -> None:
 
 
 @pytest.mark.slow
-def test_replay_with_lsl_streams_angles_and_segment_markers(tracker: str, tmp_path: Any) -> None:
-    """`streamprim replay --lsl`: the daemon's listener wiring, read by inlets in this process."""
-    import os
-    import subprocess
-    import sys
+def test_replay_with_lsl_streams_every_angle_and_every_segment(
+    tracker: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """`streamprim replay --lsl`: inlets in this process get every joint-angle sample the
+    online IK computes and every segment the replay prints, exactly, on one clock.
 
+    LSL delivers to an inlet what is pushed after it subscribed, and drops what a closed
+    outlet still held; so the replay's outlets, once created, wait for the inlets to
+    subscribe, and on closing wait until the inlets have read what was sent (events, not
+    timing)."""
+    from streamprim.cli import main
     from streamprim.corpus import generate_item
+    from streamprim.kinematics import recording_angles
+    from streamprim.primitives.classify import classify_recording
+    from streamprim.primitives.model import PrimitiveModel
+    from streamprim.recordings import write_recording
+    from streamprim.resources import model_path
 
     item = generate_item(1, 2, seed=0)
-    from streamprim.recordings import write_recording
-
     rec = tmp_path / "rec.csv"
     write_recording(rec, item.recording)
-    env = {k: v for k, v in os.environ.items() if not k.startswith("STREAMPRIM_")}
-    proc = subprocess.Popen(
-        [
-            *(sys.executable, "-m", "streamprim", "-q", "replay", str(rec), "--lsl", "--json"),
-            *("--speed", "4", "--tracker", tracker),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-    try:
-        angles_in = _inlet(f"streamprim/{tracker}/angles")
-        markers_in = _inlet(f"streamprim/{tracker}/segment")
-        samples: list[Any] = []
-        stamps: list[float] = []
-        markers: list[Any] = []
-        lost = {"angles": False, "markers": False}
-        quiet = 0  # empty pulls of both inlets since the replay ended
-        # pull until the replay has ended and nothing more comes (on loopback what was
-        # sent arrives within milliseconds), or both outlets are gone (LostError)
-        while not all(lost.values()) and quiet < 3:
-            before = len(samples) + len(markers)
-            for name, inlet, into, times in (
-                ("angles", angles_in, samples, stamps),
-                ("markers", markers_in, markers, None),
-            ):
-                if lost[name]:
-                    continue
-                try:
-                    got, ts = inlet.pull_chunk(timeout=0.1)
-                except pylsl.util.LostError:
-                    lost[name] = True
-                    continue
-                into += got
-                if times is not None:
-                    times += ts
-            ended = proc.poll() is not None
-            quiet = quiet + 1 if ended and len(samples) + len(markers) == before else 0
-        out, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 0, err
-    printed = [SegmentMessage.from_json(line) for line in out.splitlines() if line]
-    assert printed, "the replay produced no segment"
-    # angles: 4 channels at the stream's 30 Hz, device time differences kept on LSL's clock
-    arr = np.array(samples)
-    assert arr.ndim == 2
-    assert arr.shape[1] == 4
-    assert arr.shape[0] > 100
-    np.testing.assert_allclose(np.diff(stamps), 1 / 30, atol=2e-3)
-    # markers: the very messages the replay printed, with their LSL times
-    got = [SegmentMessage.from_dict(json.loads(p)) for (p,) in markers]
-    assert [m.seq for m in got] == [m.seq for m in printed][: len(got)]
-    # the last segment is closed at the end of the stream, as the outlets close
-    assert len(got) >= len(printed) - 1
-    for g in got:
-        (p,) = [m for m in printed if m.seq == g.seq]
-        assert g.to_dict() == p.to_dict()
+    subscribed, closing, drained = threading.Event(), threading.Event(), threading.Event()
+    sent: dict[str, int] = {}
+    real_init, real_close = LslOutlets.__init__, LslOutlets.close
+
+    def init(self: LslOutlets, *args: Any, **kwargs: Any) -> None:
+        real_init(self, *args, **kwargs)
+        assert subscribed.wait(60), "the test's inlets did not subscribe"
+
+    def close(self: LslOutlets) -> None:
+        sent.update(angles=self.angles.samples, markers=self.segments.markers)
+        closing.set()
+        assert drained.wait(60), "the test's inlets did not finish reading"
+        real_close(self)
+
+    monkeypatch.setattr(LslOutlets, "__init__", init)
+    monkeypatch.setattr(LslOutlets, "close", close)
+    got: dict[str, Any] = {}
+
+    def read() -> None:
+        try:
+            angles_in = _inlet(f"streamprim/{tracker}/angles")
+            markers_in = _inlet(f"streamprim/{tracker}/segment")
+            subscribed.set()
+            assert closing.wait(120), "the replay did not close its outlets"
+            got["angles"] = _pull(angles_in, sent["angles"])
+            got["markers"] = _pull(markers_in, sent["markers"])
+            got["more"] = angles_in.pull_chunk(timeout=0.0)[0] + markers_in.pull_chunk(0.0)[0]
+        except BaseException as exc:
+            got["error"] = exc
+        finally:
+            subscribed.set()
+            drained.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    for var in [v for v in os.environ if v.startswith("STREAMPRIM_")]:
+        monkeypatch.delenv(var)
+    argv = ["-q", "replay", str(rec), "--lsl", "--json", "--speed", "max", "--tracker", tracker]
+    assert main(argv) == 0
+    reader.join(60)
+    if "error" in got:
+        raise got["error"]
+    printed = [SegmentMessage.from_json(line) for line in capsys.readouterr().out.splitlines()]
+    t, angles = recording_angles(item.recording)
+    # every angle sample, in order, as float32, stamped device time + one fixed offset
+    samples, stamps = got["angles"]
+    assert sent["angles"] == len(samples) == len(t)
+    np.testing.assert_array_equal(np.array(samples, dtype=np.float32), angles.astype(np.float32))
+    offset = np.asarray(stamps) - t
+    np.testing.assert_allclose(offset, offset[0], rtol=0, atol=1e-6)
+    # every segment the replay printed, as a marker stamped at its start
+    markers, mstamps = got["markers"]
+    batch = classify_recording(item.recording, PrimitiveModel.load(model_path()))
+    assert len(printed) == sent["markers"] == len(markers) == len(batch) > 0
+    for (payload,), stamp, m in zip(markers, mstamps, printed, strict=True):
+        assert SegmentMessage.from_dict(json.loads(payload)).to_dict() == m.to_dict()
+        assert stamp == pytest.approx(m.t_start + offset[0], abs=1e-6)
+    assert got["more"] == []
