@@ -381,8 +381,9 @@ def test_every_item_round_trips(ol: str, fmt: Format) -> None:
 
 def test_ascii_fields_print_like_c_printf() -> None:
     rf = RecordFormat(OutputList((2, 11, 1)))
-    b = encode_record(3, [-0.004, 999.99, -999.99, -1.0, 0.5, -0.00001, 0.0], rf)
-    assert b == b"03   -0.00 999.99-999.99-1.0000 0.5000-0.0000 0.0000\r\n"
+    # (a unit quaternion: the decoder rejects any other)
+    b = encode_record(3, [-0.004, 999.99, -999.99, -1.0, 0.0, -0.00001, 0.0], rf)
+    assert b == b"03   -0.00 999.99-999.99-1.0000 0.0000-0.0000 0.0000\r\n"
     (r,) = decode_bytes(b, "2,11,1", stations=(3,))[0]
     assert math.copysign(1, r.values[0]) == -1  # "-0.00" keeps its sign, so it re-encodes
     assert r.encode() == b

@@ -208,8 +208,9 @@ def test_bulk_and_single_candidate_checks_agree(
 def test_the_short_read_parser_accepts_exactly_what_the_checks_accept(
     which: tuple[Format, str], seed: int, edits: list[tuple[int, int]]
 ) -> None:
-    # live reads are parsed record by record with one regex a layout; it must accept the
-    # same records as the vectorised checks, with the same values to the last bit
+    # live reads are parsed record by record with one regex a layout and a plain-Python
+    # value check; they must accept the same records as the vectorised checks, with the
+    # same values to the last bit, and find the same records implausible
     from fastrak.codec import _Layout
 
     rf, rows = _edited_records(which, seed, edits)
@@ -218,9 +219,11 @@ def test_the_short_read_parser_accepts_exactly_what_the_checks_accept(
     fail, vals = lay.check(rows, precise=True)
     for row, f, v in zip(rows, fail, vals, strict=True):
         m = lay.scalar.fullmatch(row.tobytes())
-        assert (m is not None) == (f == rf.length), row.tobytes()
+        assert (m is not None) == (f in (rf.length, -1)), row.tobytes()
         if m is not None:
-            assert [repr(float(x)) for x in m.groups()] == [repr(x) for x in v.tolist()]
+            values = tuple(map(float, m.groups()))
+            assert lay.plausible(values) == (f == rf.length), row.tobytes()
+            assert [repr(x) for x in values] == [repr(x) for x in v.tolist()]
 
 
 def _record_fields(recs: list[Record]) -> list[tuple[object, ...]]:

@@ -12,7 +12,9 @@ Framing follows the best of the public drivers and goes further:
   ``%7.4f`` print (decimal point in its column, digits right-aligned, no leading zeros), so a
   lost or extra byte anywhere moves a decimal point and the record is rejected, never
   emitted with shifted fields; literal items (space, CR LF) must be where the list puts them;
-  binary values must be finite and physically plausible (unit quaternions, angles in range);
+  every value, ASCII or binary, must be finite and physically plausible (positions within
+  the device's range, angles and direction cosines in range, unit quaternions to the
+  precision of the field: most flipped digits in a well-formed ASCII record are caught);
 * on a failure exactly one byte is discarded and the scan resumes at the next possible
   header, so the good records that follow are kept (VRPN flushes its whole buffer here);
 * in binary, where any byte value can occur inside a float, a record found after discarded
@@ -146,7 +148,9 @@ REASONS = ("truncated", "malformed", "terminator", "implausible", "unconfirmed",
 * ``truncated``: another record's header starts inside it (bytes were lost);
 * ``malformed``: a byte breaks the field layout (an extra or lost byte, garbage);
 * ``terminator``: the fields are fine but the CR LF (or trailing space) is not there;
-* ``implausible``: binary values that are not finite or out of physical range;
+* ``implausible``: well-formed values that are not finite or out of physical range (a
+  position beyond :data:`POSITION_LIMIT`, an angle beyond its range, a quaternion whose
+  norm is not 1 to the field's precision);
 * ``unconfirmed``: a binary candidate after discarded bytes not followed by a header;
 * ``incomplete``: the stream ended (``flush``) in the middle of it.
 """
@@ -191,6 +195,37 @@ def _scalar_pattern(fmt: RecordFormat, stations: Sequence[int]) -> re.Pattern[by
     return re.compile("".join(parts).encode("ascii"))
 
 
+POSITION_LIMIT = 1000.0
+"""Largest position coordinate a record may carry, in the device's units (either sign)."""
+NORM_TOLERANCE = {FieldKind.FIXED4: 1e-3, FieldKind.EXT: 1e-3}
+"""How far the squared norm of a quaternion may be from 1, by field kind. Four decimals
+(``%7.4f``) round each component by at most 5e-5, so the squared norm of a real record is
+within 2e-4 of 1 (1.8e-4 at most in a real capture's 11,793 records); a digit flipped in
+the first three decimals of a large component moves it by more than 1e-3. Binary floats
+and 16-bit values keep the looser 0.02."""
+
+
+def _bound(
+    quantity: str | None,
+    kind: FieldKind,
+    idx: list[int],
+    lo: F64,
+    hi: F64,
+    norm_groups: list[tuple[list[int], float]],
+) -> None:
+    """The physical range of one item's values (positions within the device's range,
+    angles within their definition, direction cosines within +-1, quaternions of norm 1)."""
+    if quantity in ("position", "relative"):
+        lo[idx], hi[idx] = -POSITION_LIMIT, POSITION_LIMIT
+    elif quantity == "euler":
+        lo[idx] = [-180.01, -90.01, -180.01]
+        hi[idx] = [180.01, 90.01, 180.01]
+    elif quantity in ("quaternion", "x_axis", "y_axis", "z_axis"):
+        lo[idx], hi[idx] = -1.0001, 1.0001
+        if quantity == "quaternion":
+            norm_groups.append((idx, NORM_TOLERANCE.get(kind, 0.02)))
+
+
 class _Layout:
     """The record layout of the stations sharing one format, compiled into lookup tables
     for vectorised checks (the station column accepts any of ``stations``).
@@ -228,7 +263,7 @@ class _Layout:
         b16_scale: list[float] = []
         lo = np.full(V, -np.inf)
         hi = np.full(V, np.inf)
-        norm_groups: list[list[int]] = []
+        norm_groups: list[tuple[list[int], float]] = []
         digits = sorted(_DIGITS)
         term: list[int] = []
         col = 3
@@ -309,17 +344,6 @@ class _Layout:
                     allowed[cs, :] = True
                     float_cols.extend(cs)
                     float_vals.append(vi + k)
-                q = it.quantity
-                idx = list(range(vi, vi + it.count))
-                if q in ("position", "relative"):
-                    lo[idx], hi[idx] = -1000.0, 1000.0
-                elif q == "euler":
-                    lo[idx] = [-180.01, -90.01, -180.01]
-                    hi[idx] = [180.01, 90.01, 180.01]
-                elif q in ("quaternion", "x_axis", "y_axis", "z_axis"):
-                    lo[idx], hi[idx] = -1.0001, 1.0001
-                    if q == "quaternion":
-                        norm_groups.append(idx)
             elif kind is FieldKind.BITS16:
                 for k in range(it.count):
                     c0 = col + 2 * k
@@ -333,6 +357,7 @@ class _Layout:
                     b16_cols.extend((c0, c0 + 1))
                     b16_vals.append(vi + k)
                     b16_scale.append(it.scale16)
+            _bound(it.quantity, kind, list(range(vi, vi + it.count)), lo, hi, norm_groups)
             col += size
             vi += it.count
         assert col == L
@@ -366,10 +391,24 @@ class _Layout:
         self.lo = lo
         self.hi = hi
         self.bounded = np.flatnonzero(np.isfinite(lo))
-        self.norm_groups = [np.array(g, ip) for g in norm_groups]
-        self.scalar = None if self.bounded.size else _scalar_pattern(fmt, self.stations)
+        self.norm_groups = [(np.array(g, ip), tol) for g, tol in norm_groups]
+        self._py_bounds = [(int(i), float(lo[i]), float(hi[i])) for i in self.bounded.tolist()]
+        self._py_norms = [(list(g), tol) for g, tol in norm_groups]
+        self.scalar = _scalar_pattern(fmt, self.stations)
         """For :meth:`Decoder.feed`'s short-read path: a regex that matches exactly the
-        records :meth:`check` accepts, with a group per value (None: not this layout)."""
+        well-formed records :meth:`check` accepts (:meth:`plausible` then checks the
+        values), with a group per value (None: not this layout)."""
+
+    def plausible(self, values: Sequence[float]) -> bool:
+        """:meth:`check`'s value checks for one record's values, in plain Python."""
+        for i, a, b in self._py_bounds:
+            if not a <= values[i] <= b:
+                return False
+        for g, tol in self._py_norms:
+            n2 = sum(values[i] * values[i] for i in g)
+            if not abs(n2 - 1.0) < tol:
+                return False
+        return True
 
     def check(self, R: U8, *, precise: bool = False) -> tuple[I64, F64]:
         """Validate ``k`` candidate records at once.
@@ -429,9 +468,9 @@ class _Layout:
                 b = self.bounded
                 vb = vals[:, b]
                 implaus = ~((vb >= self.lo[b]) & (vb <= self.hi[b])).all(axis=1)
-                for g in self.norm_groups:
+                for g, tol in self.norm_groups:
                     n2 = (vals[:, g] ** 2).sum(axis=1)
-                    implaus |= ~((n2 > 0.98) & (n2 < 1.02))
+                    implaus |= ~(np.abs(n2 - 1.0) < tol)
             fail[~anybad & implaus] = FAIL_IMPLAUSIBLE
         return fail, vals
 
@@ -1020,7 +1059,7 @@ class Decoder:
             return None if n else []
         data = bytes(buf)
         layouts = self._layouts
-        found: list[tuple[int, _Layout, re.Match[bytes]]] = []
+        found: list[tuple[int, _Layout, tuple[float, ...]]] = []
         pos = 0
         while pos < n:
             if data[pos] != _ZERO:
@@ -1037,7 +1076,10 @@ class Decoder:
             m = lay.scalar.fullmatch(data, pos, end)
             if m is None:
                 return None
-            found.append((pos, lay, m))
+            values = tuple(map(float, m.groups()))
+            if not lay.plausible(values):
+                return None  # _scan rejects it and counts why
+            found.append((pos, lay, values))
             pos = end
         out: list[Record] = []
         if found:
@@ -1060,13 +1102,13 @@ class Decoder:
                 else:
                     times.append(None)  # its read came without a time
             stats = self.stats
-            for (p, lay, m), when in zip(found, times, strict=True):
+            for (p, lay, values), when in zip(found, times, strict=True):
                 err = data[p + 2]
                 out.append(
                     Record(
                         data[p + 1] - 0x30,
                         _CHR[err],
-                        tuple(map(float, m.groups())),
+                        values,
                         lay.fmt,
                         data[p : p + lay.length],
                         when,
