@@ -266,32 +266,45 @@ async def _publish(url: str, topic: str, payload: str, *, retain: bool = False) 
 
 
 @pytest.mark.broker
-def test_mirror_refuses_a_segment_of_another_model(mosquitto: Mosquitto, model_file: Path) -> None:
-    mirror = _mirror(mosquitto, "arm8", "--model", str(model_file), "--seconds", "60")
+def test_mirror_skips_a_segment_of_another_model(mosquitto: Mosquitto, model_file: Path) -> None:
+    """Logged, counted and skipped (its coefficients would make a wrong movement), never
+    the end of the mirror: the next segment of the right model plays."""
+    model = PrimitiveModel.load(model_file)
+    mirror = _mirror(
+        mosquitto, "arm8", "--model", str(model_file), "--seconds", "60", "--count", "1",
+        "--speed", "10", "--json",
+    )  # fmt: skip
     try:
-        _wait_ready(mirror)
-        msg = SegmentMessage(
-            tracker="arm8",
-            seq=0,
-            t_start=1.0,
-            t_end=2.0,
-            cluster=0,
-            distance=1.0,
-            known=True,
-            coefficients=(1.0,) * 10,
-            reconstruction_rms_deg=1.0,
-            model="sp-0123456789ab",
-            segmenter="seg2",
-        )
-        asyncio.run(_publish(mosquitto.url, "streamprim/arm8/segment", msg.to_json()))
-        _, err = mirror.communicate(timeout=30)
+        early = _wait_ready(mirror)
+
+        def msg(model_id: str, seq: int) -> SegmentMessage:
+            return SegmentMessage(
+                tracker="arm8",
+                seq=seq,
+                t_start=1.0,
+                t_end=2.0,
+                cluster=0,
+                distance=1.0,
+                known=True,
+                coefficients=(1.0,) * 10,
+                reconstruction_rms_deg=1.0,
+                model=model_id,
+                segmenter="seg2",
+            )
+
+        for m in (msg("sp-0123456789ab", 1), msg(model.model_id, 0)):
+            asyncio.run(_publish(mosquitto.url, "streamprim/arm8/segment", m.to_json()))
+        out, err = mirror.communicate(timeout=60)
     finally:
         if mirror.poll() is None:
             mirror.kill()
             mirror.wait()
-    assert mirror.returncode == 1
+    assert mirror.returncode == 0, early + err
     assert "sp-0123456789ab" in err
     assert "classified with model" in err
+    summary = json.loads(out.splitlines()[-1])["summary"]
+    assert summary["rejected"] == 1
+    assert summary["played"] == 1
 
 
 @pytest.mark.broker

@@ -230,6 +230,8 @@ def run(args: argparse.Namespace) -> int:
             "duplicates": c.duplicates,
             "skipped": c.skipped,
             "other_trackers": c.other_trackers,
+            "rejected": c.rejected,
+            "malformed": c.malformed,
             "simulated_s": player.now,
         }
     }
@@ -241,7 +243,10 @@ def run(args: argparse.Namespace) -> int:
         s = summary["summary"]
         print(
             f"mirrored {s['played']} segments of tracker {s['tracker']} "
-            f"({s['received']} received, {s['duplicates']} duplicates, {s['skipped']} missing)"
+            f"({s['received']} received, {s['duplicates']} duplicates, {s['skipped']} missing"
+            + (f", {s['rejected']} rejected" if s["rejected"] else "")
+            + (f", {s['malformed']} malformed" if s["malformed"] else "")
+            + ")"
             + (f"; video in {args.render}" if args.render is not None else ""),
             file=sys.stderr,
         )

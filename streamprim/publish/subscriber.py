@@ -18,8 +18,8 @@ one already seen is dropped.
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
+import math
 import time
 from collections import OrderedDict
 from collections.abc import AsyncIterator, Iterable
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from streamprim.errors import BrokerError, ConfigError, MessageError
-from streamprim.messages import SegmentMessage
+from streamprim.messages import SegmentMessage, parse_payload
 from streamprim.publish.broker import BrokerSettings, describe_connect_error, is_auth_refusal
 from streamprim.publish.topics import Kind, Topic, TopicFilter
 
@@ -109,6 +109,8 @@ class Subscriber:
         self.backoff_s = backoff_s
         self.backoff_max_s = backoff_max_s
         self.malformed = 0
+        self._malformed_logged = 0
+        self._malformed_logged_at = -math.inf
         self.duplicates = 0
         self.received = 0
         self._seen: dict[str, OrderedDict[int, tuple[float, float]]] = {}
@@ -144,16 +146,12 @@ class Subscriber:
                     self.duplicates += 1
                     return None
                 return SegmentEvent(topic, msg, time.time(), time.perf_counter())
-            try:
-                obj = json.loads(payload)
-            except (ValueError, UnicodeDecodeError) as exc:
-                raise MessageError(f"payload is not valid JSON: {exc}") from exc
-            if not isinstance(obj, dict):
-                raise MessageError(f"payload must be a JSON object, got {type(obj).__name__}")
+            obj = parse_payload(payload, what=f"{topic.kind} message")
             if topic.kind == "status":
                 if obj.get("state") not in ("online", "offline"):
                     raise MessageError(
-                        f"field 'state': expected 'online' or 'offline', got {obj.get('state')!r}"
+                        "field 'state': expected 'online' or 'offline', got "
+                        f"{str(obj.get('state'))[:40]!r}"
                     )
                 return StatusEvent(topic, obj, retained)
             if topic.kind == "model":
@@ -161,8 +159,18 @@ class Subscriber:
             return AnglesEvent(topic, obj)
         except MessageError as exc:
             self.malformed += 1
-            log.warning("skipping malformed message on %s: %s", topic_str, exc)
+            self._log_malformed(topic_str, exc)
             return None
+
+    def _log_malformed(self, topic: str, exc: MessageError) -> None:
+        """One warning per malformed message, at most ~1 a second (then a count)."""
+        now = time.monotonic()
+        if now - self._malformed_logged_at >= 1.0:
+            extra = self.malformed - self._malformed_logged - 1
+            more = f" ({extra} more skipped since the last warning)" if extra > 0 else ""
+            log.warning("skipping malformed message on %.200s: %s%s", topic, exc, more)
+            self._malformed_logged_at = now
+            self._malformed_logged = self.malformed
 
     async def events(self) -> AsyncIterator[Event]:
         """Received events, forever (until the consumer stops iterating).

@@ -60,7 +60,7 @@ class Topic:
         parts = topic.split("/")
         if len(parts) != 3 or parts[0] != PREFIX:
             raise MessageError(
-                f"topic {topic!r}: expected '{PREFIX}/<tracker>/<kind>' "
+                f"topic {topic[:80]!r}: expected '{PREFIX}/<tracker>/<kind>' "
                 f"with kind one of {', '.join(KINDS)}"
             )
         return cls(parts[1], _check_kind(parts[2]))

@@ -14,8 +14,11 @@ the arm's desired timeline:
 * a segment starts when the previous one has finished, after the same pause as between
   the two segments in the tracker's time (at most ``max_gap_s``), or at once if it arrives
   later than that; in between, the arm holds the last pose;
-* a message classified with another model than the player's is a
-  :class:`~streamprim.errors.ModelError` (its coefficients would make a wrong movement).
+* a message the player cannot play faithfully is logged (rate-limited), counted in
+  ``rejected`` and skipped, never fatal: one classified with another model than the
+  player's (its coefficients would make a wrong movement), one with the wrong number of
+  coefficients or an unknown cluster, one longer than ``max_segment_s``. The messages
+  themselves were validated against the schema's bounds by the subscriber.
 
 :func:`run_mirror` connects it to MQTT (``streamprim.publish.subscriber.Subscriber``),
 paces it by the wall clock, and feeds a renderer, MuJoCo's passive viewer, or a CSV log.
@@ -37,7 +40,8 @@ import numpy as np
 
 from streamprim import JOINTS
 from streamprim.errors import BrokerError, ModelError, SimulationError
-from streamprim.messages import SegmentMessage
+from streamprim.messages import MAX_MODEL_ID, SegmentMessage
+from streamprim.publish.ratelimit import RateLimitedLog
 from streamprim.sim.humanoid import ARM_REST_DEG
 from streamprim.sim.servo import ServoConfig
 from streamprim.sim.simulator import ArmSimulator, Execution
@@ -83,6 +87,8 @@ class MirrorCounters:
     duplicates: int = 0
     skipped: int = 0
     other_trackers: int = 0
+    rejected: int = 0  # received but not playable here (another model, wrong shape, too long)
+    malformed: int = 0  # messages the subscriber refused (not JSON, outside the schema)
 
 
 class MirrorPlayer:
@@ -91,7 +97,9 @@ class MirrorPlayer:
     ``model``: the model the segments were classified with. ``tracker``: accept only this
     tracker's segments (None: the first tracker heard from). ``source``: rebuild from the
     ``"coefficients"`` or the ``"centroid"``. ``blend_s``: see
-    :class:`~streamprim.sim.trajectory.DesiredTimeline`.
+    :class:`~streamprim.sim.trajectory.DesiredTimeline`. ``max_segment_s``: longer
+    segments are rejected (a movement primitive lasts seconds; a hostile message must not
+    hold the arm for hours).
     """
 
     def __init__(
@@ -106,8 +114,11 @@ class MirrorPlayer:
         reorder_wait_s: float = 0.5,
         max_gap_s: float = 2.0,
         start_time: float = 0.0,
+        max_segment_s: float = 60.0,
     ) -> None:
         self.model = model
+        self.max_segment_s = float(max_segment_s)
+        self._reject_log = RateLimitedLog(log)
         self.model_id = model.model_id
         self.sim = simulator if simulator is not None else ArmSimulator(servo=servo)
         self.tracker = tracker
@@ -146,20 +157,39 @@ class MirrorPlayer:
             self.counters.other_trackers += 1
             log.warning("ignoring a segment of tracker %r: mirroring %r", msg.tracker, self.tracker)
             return
-        if msg.model != self.model_id:
-            raise ModelError(
-                f"segment seq {msg.seq} of tracker {msg.tracker!r} was classified with model "
-                f"{msg.model!r}, but the mirror has model {self.model_id!r}: its coefficients "
-                "would make a different movement. Give the tracker's model with --model "
-                "(its id is on streamprim/<tracker>/model)"
-            )
         self.counters.received += 1
+        why = self.unplayable(msg)
+        if why is not None:
+            self.counters.rejected += 1
+            self._reject_log("skipped segment seq %d of tracker %r: %s", msg.seq, msg.tracker, why)
+            return
         done = self._next_seq is not None and msg.seq < self._next_seq
         if done or msg.seq in self._pending:
             self.counters.duplicates += 1
             return
         self._pending[msg.seq] = (msg, at)
         self._schedule(at)
+
+    def unplayable(self, msg: SegmentMessage) -> str | None:
+        """Why ``msg`` cannot be played with this player's model, or None if it can."""
+        if msg.model != self.model_id:
+            return (
+                f"classified with model {msg.model!r}, but the mirror has model "
+                f"{self.model_id!r}: its coefficients would make a different movement. Give "
+                "the tracker's model with --model (its id is on streamprim/<tracker>/model)"
+            )
+        if msg.duration_s > self.max_segment_s:
+            return (
+                f"lasts {msg.duration_s:g} s, longer than the mirror plays "
+                f"({self.max_segment_s:g} s)"
+            )
+        from streamprim.primitives.reconstruction import message_vector
+
+        try:
+            message_vector(msg, self.model, source=self.source)  # type: ignore[arg-type]
+        except ModelError as exc:
+            return str(exc)
+        return None
 
     def _schedule(self, now: float) -> None:
         while self._pending:
@@ -196,10 +226,15 @@ class MirrorPlayer:
         start = max(self.sim.time, self._last_play_end + gap)
         from streamprim.sim.execute import piece_from_message
 
-        piece = piece_from_message(
-            msg, self.model, source=self.source, offset_s=start - msg.t_start
-        )
-        self.timeline.add(piece)
+        try:
+            piece = piece_from_message(
+                msg, self.model, source=self.source, offset_s=start - msg.t_start
+            )
+            self.timeline.add(piece)
+        except (ModelError, SimulationError) as exc:
+            self.counters.rejected += 1
+            self._reject_log("skipped segment seq %d of tracker %r: %s", msg.seq, msg.tracker, exc)
+            return
         self._last_msg = msg
         self._last_play_end = piece.t_end
         self.counters.played += 1
@@ -390,8 +425,8 @@ def resolve_model_from_card(card: dict[str, Any], candidates: list[Path]) -> Pri
     from streamprim.primitives.modelfile import read_metadata
 
     want = card.get("id")
-    if not isinstance(want, str) or not want:
-        raise ModelError(f"the tracker's model card has no model id: {card!r:.200}")
+    if not isinstance(want, str) or not want or len(want) > MAX_MODEL_ID:
+        raise ModelError(f"the tracker's model card has no model id: {str(card)[:200]}")
     seen = []
     for path in candidates:
         try:
@@ -455,12 +490,21 @@ async def run_mirror(
             raise SimulationError("the MQTT subscription ended")
         return None
 
+    cards_warned: set[str] = set()
+
     def check_card(card: dict[str, Any], have: str) -> None:
-        if card.get("id") != have:
-            raise ModelError(
-                f"tracker {settings.tracker!r} publishes segments of model {card.get('id')!r} "
-                f"(its retained model card), but the mirror has model {have!r}: give the "
-                "tracker's model with --model"
+        # A card naming another model is worth a warning (its segments will be skipped),
+        # not the end of the mirror: whoever can publish a retained card must not be able
+        # to stop every mirror for good.
+        got = str(card.get("id"))[:MAX_MODEL_ID]
+        if got != have and got not in cards_warned and len(cards_warned) < 16:
+            cards_warned.add(got)
+            log.warning(
+                "tracker %r's model card names model %r, but the mirror has model %r: its "
+                "segments of that model are skipped; give the tracker's model with --model",
+                settings.tracker,
+                got,
+                have,
             )
 
     def stopped() -> bool:
@@ -541,6 +585,7 @@ async def run_mirror(
                 elif isinstance(ev, ModelEvent):
                     check_card(ev.card, player.model_id)
                 ev = queue.get_nowait() if not queue.empty() else None
+            player.counters.malformed = sub.malformed
             outputs.feed(player.advance(clock()))
             if outputs.viewer is not None and not outputs.viewer.is_running():
                 break
