@@ -61,6 +61,29 @@ def test_youden_threshold_separates_what_can_be_separated() -> None:
     assert mixed["auc"] == 0.75
 
 
+def test_cluster_agreement_has_its_known_values() -> None:
+    """ARI and NMI (arithmetic normalisation) on labellings worked out by hand."""
+    same = ev.cluster_agreement([0, 0, 1, 1, 2, 2], [5, 5, 3, 3, 9, 9])  # renamed clusters
+    assert same == {"ari": 1.0, "nmi": 1.0}
+    # a stimulus split over two clusters. Of the 6 pairs, 2 share a stimulus, 1 a cluster,
+    # 1 both: ARI = (1 - 2 * 1 / 6) / ((2 + 1) / 2 - 2 * 1 / 6) = 4 / 7. The cluster fixes
+    # the stimulus, so MI = H(stimulus) = ln 2; H(cluster) = 1.5 ln 2: NMI = 1 / 1.25
+    split = ev.cluster_agreement([0, 0, 1, 1], [0, 0, 1, 2])
+    assert split["ari"] == pytest.approx(4 / 7, abs=1e-12)
+    assert split["nmi"] == pytest.approx(0.8, abs=1e-12)
+    # clusters that say nothing about the stimulus: MI = 0, ARI below chance
+    none = ev.cluster_agreement([0, 0, 1, 1], [0, 1, 0, 1])
+    assert none["ari"] == pytest.approx(-0.5, abs=1e-12)
+    assert none["nmi"] == pytest.approx(0.0, abs=1e-12)
+
+
+def _auc(d_known: list[float], d_unknown: list[float]) -> float:
+    """ROC AUC by its definition: the chance that an unknown segment lies farther than a
+    known one (ties half)."""
+    k, u = np.asarray(d_known)[:, None], np.asarray(d_unknown)[None, :]
+    return float(np.mean((u > k) + 0.5 * (u == k)))
+
+
 def test_training_tables_are_the_paper_s_identities(
     trained: tuple[TrainingResult, list[Any], list[Any]],
 ) -> None:
@@ -104,9 +127,6 @@ def test_evaluation_reports_tables_for_both_segmenters_and_both_sets(
         atol=1e-6,  # beyond the rank of a small training set both are rounding noise
     )
     assert {row["f"] for row in seg1["table1"]} == {10, 20, 30, 40}
-    ca = r["test"]["cluster_agreement"]
-    assert -1 <= ca["ari"] <= 1
-    assert 0 <= ca["nmi"] <= 1
     text = format_text(r)
     for needle in ("Table 1.", "Table 2.", "Table 3.", "median RMS error", "ROC AUC"):
         assert needle in text
@@ -126,14 +146,20 @@ def test_batch_classification_agrees_with_the_evaluation(
     )
     known = np.mean([m.known for m in msgs])
     assert known == pytest.approx(run.result["test"]["known_fraction"])
+    # the agreement of clusters and stimuli is that of these segments' clusters
+    stimuli = [i.stimulus for i in te for _ in classify_recording(i.recording, run.model)]
+    expected = ev.cluster_agreement(stimuli, [m.cluster for m in msgs])
+    assert run.result["test"]["cluster_agreement"] == pytest.approx(expected, abs=1e-12)
 
 
 def test_unknown_movements_are_told_apart_by_distance(run: ev.EvaluationRun) -> None:
     ur = run.result["beyond"]["unknown_rejection"]
     assert ur["available"]
     assert len(ur["unknown_stimuli"]) == 3
-    assert 0.0 <= ur["auc"] <= 1.0
     assert ur["unknown_segments"] == len(ur["unknown_distances"])
+    assert ur["known_segments"] == len(ur["known_distances"])
+    assert ur["auc"] == pytest.approx(_auc(ur["known_distances"], ur["unknown_distances"]))
+    assert ur["auc"] > 0.5  # better than chance on this corpus
     # a model that never saw a movement finds it farther away than ones it knows
     assert ur["unknown_distance_median"] > ur["known_distance_median"]
 
