@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import missing
 
 from streamprim.messages import SegmentMessage
 
@@ -74,10 +75,15 @@ def test_demo_streams_classifies_prints_and_renders(tmp_path: Path) -> None:
     lat = summary["latency_ms"]
     assert lat["samples"] + len(lat["with_ik_calibration"]) == len(rows)
     assert lat["samples"] >= 1, "no segment closed after the IK's calibration"
-    assert 0 < lat["p50"] <= lat["p99"] < 10_000
-    assert 0 < summary["reconstruction_rms_deg"]["median"] < 90
+    # Bounds far above what the demo gives on a 2-core machine shared with other work (p99
+    # 1.9-7.9 ms; reconstruction median 2.6-6.1 deg; tracking 0.76-1.08 deg), far below
+    # what a fault gives: a segment held back until the next one (seconds), a wrong
+    # primitive or stretch (tens of degrees; the default model's test median is 5.3 deg,
+    # the paper's 22.3 deg), an arm that does not follow its servos
+    assert 0 < lat["p50"] <= lat["p99"] < 1000.0
+    assert 0 < summary["reconstruction_rms_deg"]["median"] < 20.0
     assert summary["tracking"] is not None
-    assert 0 < summary["tracking"]["rms_overall_deg"] < 45
+    assert 0 < summary["tracking"]["rms_overall_deg"] < 5.0
     assert re.search(r"latency\s+p50 \d+\.\d ms, p99 \d+\.\d ms", text)
     assert re.search(r"tracking\s+\d+\.\d+ deg RMS", text)
     assert f"segments        {len(rows)} received of {len(rows)} published" in text
@@ -87,12 +93,18 @@ def test_demo_streams_classifies_prints_and_renders(tmp_path: Path) -> None:
     schema = json.loads(SCHEMA.read_text())
     lines = (out / "segments.jsonl").read_text().splitlines()
     assert len(lines) == len(rows)
+    msgs = []
     for line in lines:
         d = json.loads(line)
         jsonschema.validate(d, schema)
         msg = SegmentMessage.from_dict(d)
         assert msg.tracker == "demo"
         assert msg.published_at is not None
+        msgs.append(msg)
+    assert [m.seq for m in msgs] == seqs
+    # the summary's reconstruction figure is that of the messages received
+    rms = [m.reconstruction_rms_deg for m in msgs]
+    assert summary["reconstruction_rms_deg"]["median"] == pytest.approx(np.median(rms), rel=1e-12)
     # the video: where the summary says, several frames, and the arm moves in it
     video = Path(summary["video"])
     assert video.exists(), summary
@@ -108,7 +120,10 @@ def test_demo_streams_classifies_prints_and_renders(tmp_path: Path) -> None:
 
 @pytest.mark.broker
 def test_demo_on_the_embedded_broker_ends_cleanly_on_ctrl_c(tmp_path: Path) -> None:
-    pytest.importorskip("amqtt")
+    try:
+        import amqtt  # noqa: F401
+    except ImportError as exc:  # pragma: no cover - the demo extra installs it
+        missing(f"amqtt cannot be imported ({exc})", "pip install -e '.[demo]'")
     out = tmp_path / "out"
     proc = subprocess.Popen(
         _demo("--seconds", "120", "--out", str(out), "--broker", "embedded", "--video", "none"),
