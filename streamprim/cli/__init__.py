@@ -5,6 +5,8 @@ Each subcommand lives in its own module ``streamprim/cli/<name>.py`` that define
 * ``HELP``: one line for ``streamprim --help``;
 * ``ORDER``: an int that sorts the subcommands in the help text (data-flow order);
 * ``add_arguments(parser)``: its flags;
+* ``COMMAND`` (optional): the subcommand's name when it cannot be the module's
+  (``import_.py`` is ``streamprim import``);
 * ``run(args) -> int``: the work; heavy imports (scipy, MuJoCo, MQTT) happen here, not at
   module import, so ``streamprim --help`` stays fast.
 
@@ -61,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     for name, mod in _command_modules():
         help_line = getattr(mod, "HELP", "")
         p = sub.add_parser(
-            name.replace("_", "-"),
+            # COMMAND names a subcommand whose module name cannot (`import` is a keyword)
+            getattr(mod, "COMMAND", name.replace("_", "-")),
             help=help_line,
             description=getattr(mod, "DESCRIPTION", None) or mod.__doc__ or help_line,
             formatter_class=argparse.RawDescriptionHelpFormatter,
