@@ -428,3 +428,33 @@ def test_every_shared_file_parses_and_imports() -> None:
             assert it.info["joints"]["trunk"] == "thorax"
             # CMU's forearm twist lives in rwrist
             assert it.info["twist_range_deg"]["rwrist"] > 5.0
+
+
+def test_angles_truth_reports_the_errors_of_what_it_wrote(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bvh = tmp_path / "clip.bvh"
+    bvh.write_text(synth_bvh(_angles(1200)))
+    assert main(["import", str(bvh), "--out", str(tmp_path), "--sway", "0"]) == 0
+    rec = tmp_path / "clip.csv"
+    out = tmp_path / "angles.csv"
+    capsys.readouterr()
+    assert main(["angles", str(rec), "-o", str(out), "--joints", "--truth"]) == 0
+    err = capsys.readouterr().err
+    assert f"against {tmp_path / 'clip.truth.csv'}" in err
+    # the figures are those of the written angles against the truth
+    import re
+
+    table = np.loadtxt(out, delimiter=",", skiprows=1)
+    truth = read_truth(tmp_path / "clip.truth.csv")
+    cal_free = compare_to_truth(table[:, 0], table[:, 1:5], truth)
+    for key in ("sfe", "saa", "hr", "er"):
+        m = re.search(rf"\b{key} ([0-9.]+) deg", err)
+        assert m, err
+        assert float(m.group(1)) == pytest.approx(cal_free[key], abs=0.006)
+    assert re.search(r"elbow position [0-9.]+ cm", err)
+    # an explicit truth file that is not one: input error
+    bad = tmp_path / "bad.truth.csv"
+    bad.write_text("t,x\n1,2\n")
+    assert main(["angles", str(rec), "-o", str(out), "--truth", str(bad)]) == 1
+    assert "expected the header" in capsys.readouterr().err

@@ -15,6 +15,11 @@ gives a calibration file, the arm is calibrated from the recording itself, on it
 sensor placement from the movement; no ground truth). The arm should move at the shoulder
 in that window. --save-calibration writes the calibration used, for reuse on other
 recordings of the same session. Use -o - to write to standard output.
+
+--truth [TRUTH.csv] (for recordings made by `streamprim import`; TRUTH defaults to
+NAME.truth.csv beside NAME.csv) also reports the error against the true angles: per-angle
+RMS (hr only where the true elbow is bent > 20 deg), the elbow position's RMS error (cm)
+and the share of frames on the wrong elbow branch (er < -10 where the truth is > 10 deg).
 """
 
 from __future__ import annotations
@@ -70,6 +75,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=10.0,
         metavar="S",
         help="seconds at the start used for functional calibration (10)",
+    )
+    p.add_argument(
+        "--truth",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="TRUTH",
+        help="report the error against the true angles (default file: NAME.truth.csv)",
     )
     p.add_argument(
         "--skip-bad",
@@ -133,4 +146,32 @@ def run(args: argparse.Namespace) -> int:
     skipped = f"; skipped {rec.skipped} bad lines" if args.skip_bad else ""
     where = "stdout" if args.out == "-" else args.out
     print(f"wrote {len(out)} frames to {where} ({how}){skipped}", file=sys.stderr)
+    if args.truth is not None:
+        _report_truth(args, out, used)
     return 0
+
+
+def _report_truth(args: argparse.Namespace, out: object, used: object) -> None:
+    from streamprim.mocap.truth import compare_to_truth, elbow_in_transmitter, read_truth
+
+    path = Path(args.truth) if args.truth else args.recording.with_suffix(".truth.csv")
+    truth = read_truth(path)
+    _, elbow, _ = out.joints(used)  # type: ignore[attr-defined]
+    res = compare_to_truth(
+        out.t,  # type: ignore[attr-defined]
+        out.angles,  # type: ignore[attr-defined]
+        truth,
+        elbow_in_transmitter(elbow, used),
+    )
+
+    def f(v: float | None, unit: str) -> str:
+        return "n/a" if v is None else f"{v:.2f}{unit}"
+
+    print(
+        f"against {path} ({res['frames']} frames): RMS sfe {f(res['sfe'], ' deg')}, "
+        f"saa {f(res['saa'], ' deg')}, hr {f(res['hr'], ' deg')} (elbow bent > 20 deg, "
+        f"{res['hr_frames']} frames), er {f(res['er'], ' deg')}; elbow position "
+        f"{f(res['elbow_cm'], ' cm')}; wrong elbow branch {100 * res['wrong_branch']:.1f} % "
+        "of flexed frames",
+        file=sys.stderr,
+    )
