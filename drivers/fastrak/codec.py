@@ -120,6 +120,15 @@ _REPLY_BODY: dict[int, frozenset[int]] = {
     **{ord(c): _NUMERIC_BODY for c in "AHGrINTevxbBRyQV"},
 }
 _S, _X, _E_KIND = ord("S"), ord("X"), ord("E")
+
+
+def _run_pattern(allowed: frozenset[int]) -> re.Pattern[bytes]:
+    body = [b for b in range(256) if _PRINTABLE[b] and (not allowed or b in allowed)]
+    return re.compile(b"[" + b"".join(re.escape(bytes([b])) for b in body) + b"]*")
+
+
+_REPLY_RUN = {kind: _run_pattern(allowed) for kind, allowed in _REPLY_BODY.items()}
+"""Per reply kind: the longest run of bytes its body may hold (printable, and allowed)."""
 _ERROR_TAG = b"*ERROR*"
 _HEX = frozenset(b"0123456789ABCDEFabcdef")
 _STATUS_CR = 53  # the status record is 55 bytes: CR at offset 53
@@ -599,6 +608,77 @@ class _Reads:
         self._new = []
 
 
+_WINDOW_MIN = 1 << 11
+_WINDOW_MAX = 1 << 16
+
+
+class _Candidates:
+    """The checks of the candidate records in one scan, made a window at a time.
+
+    After damage, every header (``0``, a station digit, a status byte) is a candidate, and
+    hostile input can hold one every three bytes (``01 01 01 ...``). Checking each on its
+    own costs the vectorised check's fixed overhead per candidate (35 s for 900 kB);
+    here the candidates of the next window of bytes are checked in one call per layout and
+    looked up as the scan reaches them. :meth:`_Layout.check` of a candidate depends on its
+    bytes only, so the results are exactly those of checking it alone. The window starts
+    small and doubles while the scan keeps needing new ones, so a single resync in clean
+    data checks little beyond it."""
+
+    def __init__(self, layouts: Mapping[int, _Layout], n: int) -> None:
+        self.layouts = layouts
+        self.n = n
+        self.hi = -1  # candidates starting before hi are in ``rows``
+        self.rows: dict[int, tuple[int, F64]] = {}
+        self.window = _WINDOW_MIN
+        station_ok = np.zeros(256, bool)
+        station_ok[list(layouts)] = True
+        self.station_ok = station_ok
+        self.status_ok = np.array(_STATUS_OK, bool)
+        self.lengths = np.zeros(256, np.int64)
+        for code, lay in layouts.items():
+            self.lengths[code] = lay.length
+
+    def covers(self, pos: int) -> bool:
+        """Whether the candidate at ``pos`` was checked already (the scan only goes on)."""
+        return pos < self.hi
+
+    def at(self, arr: U8, pos: int) -> tuple[int, F64]:
+        """``(fail, values)`` of the candidate at ``pos`` (header valid, record in ``arr``)."""
+        got = self.rows.get(pos) if pos < self.hi else None
+        if got is None:
+            self._fill(arr, pos)
+            got = self.rows.get(pos)
+            if got is None:  # pragma: no cover - the window always holds pos
+                lay = self.layouts[int(arr[pos + 1])]
+                fail, vals = lay.check(arr[pos : pos + lay.length][None, :], precise=True)
+                return int(fail[0]), vals
+        return got
+
+    def _fill(self, arr: U8, pos: int) -> None:
+        n = self.n
+        hi = min(n - 2, pos + self.window)
+        self.window = min(self.window * 2, _WINDOW_MAX)
+        seg = arr[pos : hi + 2]
+        m = hi - pos
+        c = np.flatnonzero(
+            (seg[:m] == _ZERO) & self.station_ok[seg[1 : m + 1]] & self.status_ok[seg[2 : m + 2]]
+        )
+        c += pos
+        lengths = self.lengths[arr[c + 1]]
+        c = c[c + lengths <= n]
+        self.rows = {}
+        self.hi = hi
+        codes = arr[c + 1]
+        for code in np.unique(codes).tolist():
+            lay = self.layouts[code]
+            cs = c[codes == code]
+            R = arr[cs[:, None] + np.arange(lay.length)]
+            fail, vals = lay.check(R, precise=True)
+            self.rows.update(
+                zip(cs.tolist(), zip(fail.tolist(), vals[:, None, :], strict=True), strict=True)
+            )
+
+
 @dataclass
 class _Run:
     """Consecutive accepted records of one layout found in one scan."""
@@ -942,6 +1022,7 @@ class Decoder:
         stats = self.stats
         pos = 0
         discarded = 0
+        checked = _Candidates(layouts, n)
         while pos < n:
             b = data[pos]
             if b == _ZERO:
@@ -967,13 +1048,15 @@ class Decoder:
                         self._lose()
                         continue
                     break
-                if self._anchored and n - pos >= 2 * L:
+                # a run of records is validated in bulk, unless the candidates here were
+                # checked already (after damage, a window at a time): then one by one, as
+                # the bulk path accepts exactly what they do and would cost a call a record
+                if self._anchored and n - pos >= 2 * L and not checked.covers(pos):
                     got = self._bulk(data, arr, pos, n, lay, runs)
                     if got:
                         pos = got
                         continue
-                fail, vals = lay.check(arr[pos : pos + L][None, :], precise=True)
-                fc = int(fail[0])
+                fc, vals = checked.at(arr, pos)
                 if fc == L:
                     if self.confirm and (lay.weak or not self._anchored):
                         nxt = pos + L
@@ -1013,11 +1096,12 @@ class Decoder:
                     pos = r
                     self._anchored = True
                     continue
-            # not a possible record start: skip to the next '0' (or '2')
+            # not a possible record start: skip to the next '0' (or '2'); the '2' is looked
+            # for only up to that '0', so that the skip stays linear in the bytes skipped
             nz = data.find(b"0", pos + 1)
             if self.replies_enabled:
-                n2 = data.find(b"2", pos + 1)
-                if n2 >= 0 and (nz < 0 or n2 < nz):
+                n2 = data.find(b"2", pos + 1, n if nz < 0 else nz)
+                if n2 >= 0:
                     nz = n2
             nxt = n if nz < 0 else nz
             discarded += nxt - pos
@@ -1178,7 +1262,15 @@ class Decoder:
         is_status = kind == _S
         limit = pos + (_STATUS_CR if is_status else MAX_REPLY - 2)
         i = pos + 3
+        # past the checked prefix (the error tag, the status flags), a run of bytes the body
+        # allows is skipped in one regex step: each would only have been passed over below
+        run = _REPLY_RUN[kind]
+        runs_from = i + (7 if kind == _E_KIND else 3 if is_status else 0)
         while i < n:
+            if runs_from <= i < limit:
+                i = run.match(data, i, min(n, limit)).end()  # type: ignore[union-attr]
+                if i >= n:
+                    break
             b = data[i]
             j = i - pos - 3  # index in the body
             if b == _CR:
@@ -1329,10 +1421,13 @@ class Decoder:
         self._cur_cycle = cur
 
     def _time_of(self, offset: int) -> float | None:
-        for start, end, t in self._chunks.table().tolist():
-            if start <= offset < end:
-                return float(t - (end - 1 - offset) * self.byte_time)
-        return None
+        if not self._chunks:
+            return None
+        ch = self._chunks.table()
+        i = int(np.searchsorted(ch[:, 0], offset, side="right")) - 1
+        if i < 0 or not offset < ch[i, 1]:
+            return None
+        return float(ch[i, 2] - (ch[i, 1] - 1 - offset) * self.byte_time)
 
     def _times(self, offsets: I64, ch: F64 | None) -> F64:
         """Read times of the first bytes at ``offsets``, back-dated within their chunk;
