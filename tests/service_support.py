@@ -48,9 +48,10 @@ def model_path() -> Path:
 
 
 def comparable(msg: SegmentMessage | dict[str, Any]) -> dict[str, Any]:
-    """A message without its wall-clock fields (and without ``source``)."""
+    """A message without its wall-clock fields, the only ones two runs of the same input may
+    differ in (docs/replay.md); ``source`` stays."""
     d = msg.to_dict() if isinstance(msg, SegmentMessage) else dict(msg)
-    for k in (*WALL_FIELDS, "source"):
+    for k in WALL_FIELDS:
         d.pop(k, None)
     return d
 
