@@ -641,8 +641,20 @@ def verdict(cls: dict[str, Any], rep: dict[str, Any], rej: dict[str, Any]) -> di
     sp, spc, dtw, sk = m[SP_CLUSTERS], m[SP_CENTROIDS], m[DTW_1NN], m[SK_PER_CALL]
     out: dict[str, list[str]] = {"ahead": [], "level": [], "not_ahead": [], "mixed": []}
 
-    def put(ours: float, theirs: float, text: str, *, higher_is_better: bool = True) -> None:
+    def put(
+        ours: float,
+        theirs: float,
+        text: str,
+        *,
+        higher_is_better: bool = True,
+        compared: str | None = None,
+    ) -> None:
         diff = (ours - theirs) if higher_is_better else (theirs - ours)
+        if compared is not None:  # the exact comparison that placed it, signed
+            text += (
+                f"; compared: {compared}, {ours:.3f} - {theirs:.3f} = {ours - theirs:+.3f} "
+                f"({100 * (ours - theirs):+.1f} points)"
+            )
         if abs(ours - theirs) < LEVEL:
             out["level"].append(text)
         else:
@@ -657,7 +669,14 @@ def verdict(cls: dict[str, Any], rep: dict[str, Any], rej: dict[str, Any]) -> di
         f"({sk['us_per_call'] / sp['us_per_call']:.0f}x); DTW's first call also compiles for "
         f"{dtw['first_call_s']:.1f} s",
     )
-    best = max(sp["accuracy"], spc["accuracy"])
+
+    def better(clusters: dict[str, Any], centroids: dict[str, Any]) -> tuple[float, str]:
+        """The better of streamprim's two variants, and which it is."""
+        if clusters["accuracy"] >= centroids["accuracy"]:
+            return float(clusters["accuracy"]), "streamprim's better variant (clusters)"
+        return float(centroids["accuracy"]), "streamprim's better variant (stimulus centroids)"
+
+    best, which = better(sp, spc)
     put(
         best,
         dtw["accuracy"],
@@ -665,18 +684,21 @@ def verdict(cls: dict[str, Any], rep: dict[str, Any], rej: dict[str, Any]) -> di
         f"{spc['accuracy']:.3f} (stimulus centroids) against DTW 1-NN {dtw['accuracy']:.3f} "
         f"and scikit-learn {sk['accuracy']:.3f} (ARI {sp['ari']:.3f} / {spc['ari']:.3f}, "
         f"{dtw['ari']:.3f}, {sk['ari']:.3f})",
+        compared=f"{which} minus DTW 1-NN",
     )
     one = cls.get("one_subject_trains")
     if one:
         o = one["methods"]
+        best1, which1 = better(o[SP_CLUSTERS], o[SP_CENTROIDS])
         put(
-            max(o[SP_CLUSTERS]["accuracy"], o[SP_CENTROIDS]["accuracy"]),
+            best1,
             o[DTW_1NN]["accuracy"],
             f"accuracy when one subject's {one['train_segments']} segments train and the "
             f"others' {one['test_segments']} test: streamprim {o[SP_CLUSTERS]['accuracy']:.3f}"
             f" (clusters, k = {one['k']}) / {o[SP_CENTROIDS]['accuracy']:.3f} (stimulus "
             f"centroids) against DTW 1-NN {o[DTW_1NN]['accuracy']:.3f} and scikit-learn "
             f"{o[SK_PER_CALL]['accuracy']:.3f}",
+            compared=f"{which1} minus DTW 1-NN",
         )
     rows = rep["table"]
     med = {(r["representation"], r["params_per_segment"]): r["median_rms_deg"] for r in rows}
@@ -709,12 +731,14 @@ def verdict(cls: dict[str, Any], rep: dict[str, Any], rej: dict[str, Any]) -> di
         a_dtw,
         f"rejection of unknown movements (3 of {rej.get('stimuli', 20)} stimuli left out): "
         f"ROC AUC {a_sp:.3f} against DTW 1-NN's {a_dtw:.3f}",
+        compared="streamprim minus DTW 1-NN",
     )
     put(
         a_sp,
         a_sk,
         f"rejection against the naive scikit-learn pipeline (the same score): ROC AUC "
         f"{a_sp:.3f} against {a_sk:.3f}",
+        compared="streamprim minus scikit-learn",
     )
     return out
 
@@ -727,7 +751,8 @@ def bench_peers_verdict(quick: bool, out: Path) -> dict[str, Any]:
     v = verdict(cls, rep, rej)
     titles = {
         "ahead": "Where streamprim is ahead",
-        "level": "Where it is level (within 0.5 points)",
+        "level": "Where it is level (closer than 0.5 points either way; the signed "
+        "difference is given)",
         "not_ahead": "Where it is not ahead",
         "mixed": "Mixed (better by the median, worse by the mean, or the reverse)",
     }

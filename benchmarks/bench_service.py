@@ -104,22 +104,14 @@ def _corpus(n_subjects: int, n_stimuli: int, seed: int = 11) -> list[Any]:
     return corpus_items(n_subjects, n_stimuli, seed)
 
 
-def _model(items: list[Any] | None = None) -> Any:
-    """The shipped default model, or (before one is shipped) a small one trained here."""
+def _model() -> Any:
+    """The shipped default model (f = 30, k = 100), which the service's figures are for: a
+    model that does not load fails the benchmark (ModelError, naming the file), rather than
+    another, smaller model standing in for it unsaid."""
     from streamprim.primitives.model import PrimitiveModel
+    from streamprim.resources import model_path
 
-    try:
-        from streamprim.resources import model_path
-
-        return PrimitiveModel.load(model_path())
-    except Exception:
-        from streamprim.primitives.training import input_from_corpus_item, train
-
-        items = items or _corpus(2, 6)
-        res = train(
-            [input_from_corpus_item(i) for i in items], components=10, clusters=8, tables=False
-        )
-        return res.model
+    return PrimitiveModel.load(model_path())
 
 
 def _one_subject(items: list[Any]) -> list[Any]:
@@ -240,7 +232,7 @@ def replay_throughput(seconds: float = 600.0, repeat: int = 3) -> dict[str, Any]
     from streamprim.service.sources import RecordingSource
 
     items = _corpus(2, 6)
-    model = _model(items)
+    model = _model()
     rec = _long_recording(seconds, _one_subject(items))
     dur = float(rec.t[-1] - rec.t[0])
     work = Path(tempfile.mkdtemp(prefix="bench-replay-"))
@@ -443,7 +435,7 @@ def _latency_run(
     from streamprim.service.sources import RecordingSource, StationChunk
 
     items = _corpus(2, 6)
-    model = _model(items)
+    model = _model()
     rec = _long_recording(seconds, _one_subject(items))
     sub = _SubscriberProcess(url, "lat", sub_cpus)
     arrived: dict[int, float] = {}
@@ -699,7 +691,7 @@ def capacity(
         os.sched_setaffinity(0, {core})
     try:
         items = _corpus(2, 6)
-        model = _model(items)
+        model = _model()
         rec = _long_recording(seconds, items)
         # every tracker is one of the corpus subjects and starts from that subject's saved
         # calibration, as a lab running many devices does (`--calibration`):
