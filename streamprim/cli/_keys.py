@@ -13,6 +13,10 @@ BROKER_KEYS: tuple[str, ...] = (
     "broker.password_file",
     "broker.protocol",
     "broker.ca_file",
+    "broker.cert_file",
+    "broker.key_file",
+    "broker.connect_timeout_s",
+    "broker.connect_retries",
 )
 """How to reach the MQTT broker: every command that connects to one takes these."""
 

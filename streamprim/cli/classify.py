@@ -55,19 +55,21 @@ def run(args: argparse.Namespace) -> int:
     import logging
     import sys
 
+    from streamprim.cli._inputs import load_checked_model, numeric_guard, require_frames
     from streamprim.messages import validate_tracker_id
     from streamprim.primitives.classify import classify_recording
-    from streamprim.primitives.model import PrimitiveModel
     from streamprim.recordings import read_recording
     from streamprim.resources import model_path
 
     log = logging.getLogger("streamprim.classify")
     tracker = validate_tracker_id(args.tracker)
-    model = PrimitiveModel.load(args.model if args.model is not None else model_path())
+    model = load_checked_model(args.model if args.model is not None else model_path())
     rec = read_recording(args.recording, skip_bad=args.skip_bad)
     if rec.skipped:
         log.warning("%s: skipped %d malformed lines", args.recording, rec.skipped)
-    msgs = classify_recording(rec, model, tracker=tracker, source=str(args.recording))
+    require_frames(rec, args.recording)
+    with numeric_guard(str(args.recording)):
+        msgs = classify_recording(rec, model, tracker=tracker, source=str(args.recording))
     out = sys.stdout
     if args.json:
         for m in msgs:

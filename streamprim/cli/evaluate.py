@@ -66,16 +66,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from streamprim.cli._inputs import load_checked_model, numeric_guard, require_inputs_frames
     from streamprim.errors import ConfigError
     from streamprim.primitives.evaluation import run_evaluation
-    from streamprim.primitives.model import PrimitiveModel
     from streamprim.primitives.report import format_text, write_report
     from streamprim.primitives.training import load_inputs
 
     log = logging.getLogger("streamprim.evaluate")
-    model = PrimitiveModel.load(args.model)
+    model = load_checked_model(args.model)
     test = load_inputs(args.test, skip_bad=args.skip_bad)
+    require_inputs_frames(test)
     train = load_inputs(args.train, skip_bad=args.skip_bad) if args.train else None
+    if train is not None:
+        require_inputs_frames(train)
     trained_on = set(model.training_set.get("names", []))
     if args.held_out:
         if not trained_on:
@@ -97,15 +100,16 @@ def run(args: argparse.Namespace) -> int:
             len(test),
             overlap[0],
         )
-    run_ = run_evaluation(
-        model,
-        test,
-        train,
-        extras=not args.no_extras,
-        n_jobs=args.jobs,
-        progress=sys.stderr.isatty(),
-        on_step=lambda s: log.info("%s", s),
-    )
+    with numeric_guard("evaluation"):
+        run_ = run_evaluation(
+            model,
+            test,
+            train,
+            extras=not args.no_extras,
+            n_jobs=args.jobs,
+            progress=sys.stderr.isatty(),
+            on_step=lambda s: log.info("%s", s),
+        )
     if args.report is not None:
         index = write_report(run_, args.report)
         log.info("report written to %s", index)

@@ -40,13 +40,11 @@ ORDER = 95
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--broker",
-        default=None,
-        metavar="URL",
-        help="MQTT broker, mqtt://[user:pass@]host[:port] or mqtts://... "
-        "(default: $STREAMPRIM_BROKER, the config file, else mqtt://localhost:1883)",
-    )
+    from streamprim.cli._keys import BROKER_KEYS
+    from streamprim.service.commands import add_config_flags
+
+    # the broker options every command that connects takes (URL, credentials, TLS)
+    add_config_flags(p, BROKER_KEYS)
     p.add_argument(
         "--tracker",
         default=None,
@@ -172,17 +170,18 @@ async def _check(
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
+    from streamprim.cli._keys import BROKER_KEYS
     from streamprim.errors import ConfigError
-    from streamprim.service.config import config_file_from, resolve
+    from streamprim.service.commands import resolve_from_args
 
     if not args.timeout > 0:
         raise ConfigError(f"--timeout: expected a positive number of seconds, got {args.timeout}")
     any_tracker = args.tracker == "+"
-    cfg = resolve(
-        {"--broker": args.broker, "--tracker": None if any_tracker else args.tracker},
-        os.environ,
-        config_file_from(str(args.config) if args.config else None, os.environ),
-    )
+    if any_tracker:
+        args.tracker = None
+    if args.config is not None:
+        args.config = str(args.config)
+    cfg = resolve_from_args(args, (*BROKER_KEYS, "tracker.id"), os.environ)
     trackers = None if any_tracker else [t.id for t in cfg.trackers]
     settings = replace(cfg.broker, connect_timeout_s=min(float(args.timeout), 5.0))
     return asyncio.run(_check(settings, trackers, float(args.timeout), args.max_age))

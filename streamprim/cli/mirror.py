@@ -106,13 +106,15 @@ def _check(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     _check(args)
-    from streamprim.sim.render import ensure_headless_gl, output_kind
+    from streamprim.sim.render import ensure_headless_gl
 
     if args.viewer:
         os.environ.setdefault("MUJOCO_GL", "glfw")
     ensure_headless_gl()
     if args.render is not None:
-        output_kind(args.render)
+        from streamprim.cli._inputs import require_render_modules
+
+        require_render_modules(args.render)
     from streamprim.cli.simulate import load_model, parse_size, servo_from_args
     from streamprim.errors import StreamprimError
     from streamprim.resources import model_path

@@ -114,14 +114,14 @@ def servo_from_args(args: argparse.Namespace) -> Any:
 
 
 def load_model(spec: str | None) -> Any:
+    from streamprim.cli._inputs import load_checked_model
     from streamprim.errors import ConfigError
-    from streamprim.primitives.model import PrimitiveModel
     from streamprim.resources import model_path
 
     path = model_path() if spec in (None, "", "default") else Path(str(spec))
     if not path.is_file():
         raise ConfigError(f"--model {spec!r}: no such file {path}")
-    return PrimitiveModel.load(path)
+    return load_checked_model(path)
 
 
 def read_any(path: Path) -> Any:
@@ -183,15 +183,18 @@ def run(args: argparse.Namespace) -> int:
     size = parse_size(args.size)
     servo = servo_from_args(args)
     if args.render is not None:
-        from streamprim.sim.render import output_kind
+        from streamprim.cli._inputs import require_render_modules
 
-        output_kind(args.render)  # a bad suffix fails before the work
-    rec = read_any(args.recording)
+        require_render_modules(args.render)  # a bad suffix or a missing extra: before the work
+    from streamprim.cli._inputs import numeric_guard, require_frames
+
+    rec = require_frames(read_any(args.recording), args.recording)
     model = load_model(args.model)
 
     from streamprim.sim.execute import simulate_recording
 
-    report = simulate_recording(rec, model, servo=servo, source=args.source, blend_s=args.blend)
+    with numeric_guard(str(args.recording)):
+        report = simulate_recording(rec, model, servo=servo, source=args.source, blend_s=args.blend)
     d = report.to_dict()
     d["recording"] = str(args.recording)
     if args.render is not None:

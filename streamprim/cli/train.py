@@ -21,6 +21,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 HELP = "train a primitive model (PCA + k-means) from recordings or a corpus directory"
 ORDER = 30
@@ -128,11 +129,26 @@ def run(args: argparse.Namespace) -> int:
 
     log = logging.getLogger("streamprim.train")
     t0 = time.perf_counter()
+    from streamprim.cli._inputs import numeric_guard, require_inputs_frames
+
     inputs = load_inputs(args.recordings, skip_bad=args.skip_bad)
+    require_inputs_frames(inputs)
     held: list[object] = []
     if args.hold_out > 0:
         inputs, held = split_inputs(inputs, args.hold_out, args.seed)  # type: ignore[assignment]
-    res = train(
+    with numeric_guard("training"):
+        res = _train(args, inputs, train, describe_inputs, log)
+    m = res.model
+    left = m.training_set.get("left_out", [])
+    path = m.save(args.output)
+    _report(args, res, m, left, path, inputs, held, t0)
+    return 0
+
+
+def _train(
+    args: argparse.Namespace, inputs: Any, train: Any, describe_inputs: Any, log: Any
+) -> Any:
+    return train(
         inputs,
         components=args.components,
         clusters=args.clusters,
@@ -149,9 +165,18 @@ def run(args: argparse.Namespace) -> int:
         strict=args.strict,
         on_step=lambda s: log.info("%s", s),
     )
-    m = res.model
-    left = m.training_set.get("left_out", [])
-    path = m.save(args.output)
+
+
+def _report(
+    args: argparse.Namespace,
+    res: Any,
+    m: Any,
+    left: Any,
+    path: Any,
+    inputs: Any,
+    held: Any,
+    t0: float,
+) -> None:
     elapsed = time.perf_counter() - t0
     s = m.settings
     thr = s.segmenter_params.get("threshold")
@@ -178,4 +203,3 @@ def run(args: argparse.Namespace) -> int:
             f"theta {theta:.2f} deg; median RMS error {tm['median_rms_deg']:.2f} deg"
         )
     print(f"  in {elapsed:.1f} s")
-    return 0

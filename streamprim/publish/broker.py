@@ -11,6 +11,7 @@ import asyncio
 import contextlib
 import errno
 import logging
+import re
 import socket
 import ssl
 from dataclasses import dataclass, field
@@ -40,9 +41,12 @@ class BrokerSettings:
     ``host``/``port``: where; ``tls``: ``mqtts://`` (TLS, default port 8883);
     ``username``/``password``: credentials (``password`` is excluded from ``repr``);
     ``protocol``: ``"5"`` (default) or ``"3.1.1"``; ``keepalive_s``: MQTT keepalive (s);
-    ``ca_file``: CA bundle for TLS (system store when None); ``tls_insecure``: skip the
-    host-name check (tests with self-signed certificates only);
-    ``connect_timeout_s``: how long one connection attempt may take (s).
+    ``ca_file``: CA bundle for TLS (system store when None); ``cert_file``/``key_file``:
+    a TLS client certificate and its key (``key_file`` None: the key is in ``cert_file``);
+    ``tls_insecure``: skip the host-name check (tests with self-signed certificates only);
+    ``connect_timeout_s``: how long one connection attempt may take (s);
+    ``connect_retries``: how many more attempts a command that needs the broker at once
+    (``replay``) makes, with backoff, before it gives up (the live daemon never gives up).
     """
 
     host: str = "localhost"
@@ -53,8 +57,11 @@ class BrokerSettings:
     protocol: Protocol = "5"
     keepalive_s: int = 30
     ca_file: Path | None = None
+    cert_file: Path | None = None
+    key_file: Path | None = None
     tls_insecure: bool = False
     connect_timeout_s: float = 5.0
+    connect_retries: int = 2
 
     @classmethod
     def from_url(
@@ -69,22 +76,28 @@ class BrokerSettings:
 
         Explicit ``username``/``password`` win over those in the URL.
         """
-        parts = urlsplit(url)
+        if not isinstance(url, str):
+            raise ConfigError(f"broker URL: expected a string, got {type(url).__name__}")
+        try:
+            parts = urlsplit(url)
+            parts.hostname  # noqa: B018 (parsing the host can raise too)
+        except ValueError as exc:
+            raise ConfigError(f"broker URL {redact_url(url)!r}: cannot be parsed ({exc})") from None
         if parts.scheme not in ("mqtt", "mqtts"):
             raise ConfigError(
-                f"broker URL {_redact_url(url)!r}: expected scheme mqtt:// or mqtts://, "
+                f"broker URL {redact_url(url)!r}: expected scheme mqtt:// or mqtts://, "
                 f"got {parts.scheme + '://' if parts.scheme else 'none'}"
             )
         if not parts.hostname:
-            raise ConfigError(f"broker URL {_redact_url(url)!r}: no host name")
+            raise ConfigError(f"broker URL {redact_url(url)!r}: no host name")
         if parts.path not in ("", "/") or parts.query or parts.fragment:
             raise ConfigError(
-                f"broker URL {_redact_url(url)!r}: expected no path or query after host:port"
+                f"broker URL {redact_url(url)!r}: expected no path or query after host:port"
             )
         try:
             port = parts.port
         except ValueError as exc:
-            raise ConfigError(f"broker URL {_redact_url(url)!r}: bad port ({exc})") from exc
+            raise ConfigError(f"broker URL {redact_url(url)!r}: bad port ({exc})") from exc
         tls = parts.scheme == "mqtts"
         return cls(
             host=parts.hostname,
@@ -98,6 +111,47 @@ class BrokerSettings:
             else (unquote(parts.password) if parts.password else None),
             **kw,
         )
+
+    def tls_context(self) -> ssl.SSLContext:
+        """The TLS context of ``mqtts://``: the CA (or the system's), the client certificate.
+
+        Raises :class:`ConfigError` naming the file that cannot be read or used.
+        """
+        try:
+            ctx = ssl.create_default_context(cafile=str(self.ca_file) if self.ca_file else None)
+        except (OSError, ssl.SSLError) as exc:
+            raise ConfigError(f"broker.ca_file {self.ca_file}: {_file_problem(exc)}") from None
+        if self.cert_file is not None:
+            try:
+                ctx.load_cert_chain(
+                    str(self.cert_file), str(self.key_file) if self.key_file else None
+                )
+            except (OSError, ssl.SSLError) as exc:
+                files = f"{self.cert_file}" + (f" / {self.key_file}" if self.key_file else "")
+                raise ConfigError(
+                    f"broker.cert_file/key_file {files}: {_file_problem(exc)}"
+                ) from None
+        if self.tls_insecure:
+            ctx.check_hostname = False
+            ctx.verify_mode = ssl.CERT_NONE
+        return ctx
+
+    def check(self) -> BrokerSettings:
+        """Check what can be checked before connecting (the TLS files); returns self."""
+        if not self.tls:
+            given = [
+                n for n in ("ca_file", "cert_file", "key_file") if getattr(self, n) is not None
+            ]
+            if given:
+                raise ConfigError(
+                    f"broker.{given[0]} is given, but the broker URL {self.url} is not TLS: "
+                    "use mqtts://"
+                )
+            return self
+        if self.key_file is not None and self.cert_file is None:
+            raise ConfigError("broker.key_file is given without broker.cert_file")
+        self.tls_context()
+        return self
 
     @property
     def url(self) -> str:
@@ -136,14 +190,7 @@ class BrokerSettings:
         if v5 and session_expiry_s:
             props = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
             props.SessionExpiryInterval = int(session_expiry_s)
-        tls_context = None
-        if self.tls:
-            tls_context = ssl.create_default_context(
-                cafile=str(self.ca_file) if self.ca_file else None
-            )
-            if self.tls_insecure:
-                tls_context.check_hostname = False
-                tls_context.verify_mode = ssl.CERT_NONE
+        tls_context = self.tls_context() if self.tls else None
         kwargs: dict[str, Any] = {}
         if v5:
             kwargs["clean_start"] = clean_start
@@ -227,12 +274,31 @@ def socket_has_nodelay(client: aiomqtt.Client) -> bool:
     return bool(sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY))
 
 
-def _redact_url(url: str) -> str:
-    parts = urlsplit(url)
-    if parts.password:
-        netloc = parts.netloc.replace(f":{parts.password}@", ":***@")
-        return parts._replace(netloc=netloc).geturl()
-    return url
+_SCHEME = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*:/{1,2}")
+
+
+def redact_url(url: str) -> str:
+    """``url`` with any password replaced by ``***``, however malformed the URL is.
+
+    The user information is what comes before the last ``@`` (after a scheme and its
+    slashes, if any); everything in it after the first ``:`` is the password. So
+    ``mqtt://u:pw@h``, ``mqtt:/u:pw@h`` and ``u:pw@h:1883`` all become ``...u:***@h...``.
+    """
+    if not isinstance(url, str) or "@" not in url:
+        return url
+    head, _, tail = url.rpartition("@")
+    m = _SCHEME.match(head)
+    scheme, userinfo = (head[: m.end()], head[m.end() :]) if m else ("", head)
+    user, colon, _password = userinfo.partition(":")
+    return f"{scheme}{user}{':***' if colon else ''}@{tail}"
+
+
+def _file_problem(exc: BaseException) -> str:
+    if isinstance(exc, ssl.SSLError):  # a subclass of OSError: the file is there but wrong
+        return f"not usable: {exc}"
+    if isinstance(exc, OSError) and exc.strerror:
+        return f"cannot read: {exc.strerror}"
+    return f"not usable: {exc}"
 
 
 def is_auth_refusal(exc: BaseException) -> bool:

@@ -148,6 +148,8 @@ class TrackerPublisher:
         self.dropped = 0
         self.spooled = 0
         self.reconnects = 0
+        self.connect_failures = 0  # attempts that failed before the first connection
+        self.last_connect_error = ""
         self.last_delivered_seq: int | None = None
         self._started_at = wall()
         self._last_status = -math.inf
@@ -450,6 +452,9 @@ class TrackerPublisher:
                 self._connected.clear()
                 self._client = None
                 self._return_inflight()
+                if not ever_connected:
+                    self.connect_failures += 1
+                    self.last_connect_error = str(exc)[:200]
                 if is_auth_refusal(exc) and not ever_connected:
                     self._fatal = describe_connect_error(self.broker, exc)
                     log.error("tracker %s: %s", self.tracker, self._fatal)

@@ -36,6 +36,12 @@ class RateLimitedLog:
         self._in_window = 0
         self._held = 0  # held back since the last line written
 
+    def hold(self, n: int) -> None:
+        """Count ``n`` more events without logging them (said with the next line)."""
+        self.events += n
+        self._held += n
+        self.suppressed += n
+
     def __call__(self, msg: str, *args: object) -> bool:
         """Count one event; log it unless the limit is reached. True if it was logged."""
         self.events += 1

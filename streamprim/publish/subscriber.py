@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import math
 import time
 from collections import OrderedDict
 from collections.abc import AsyncIterator, Iterable
@@ -29,6 +28,7 @@ from typing import Any
 from streamprim.errors import BrokerError, ConfigError, MessageError
 from streamprim.messages import SegmentMessage, parse_payload
 from streamprim.publish.broker import BrokerSettings, describe_connect_error, is_auth_refusal
+from streamprim.publish.ratelimit import RateLimitedLog
 from streamprim.publish.topics import Kind, Topic, TopicFilter
 
 log = logging.getLogger(__name__)
@@ -109,8 +109,7 @@ class Subscriber:
         self.backoff_s = backoff_s
         self.backoff_max_s = backoff_max_s
         self.malformed = 0
-        self._malformed_logged = 0
-        self._malformed_logged_at = -math.inf
+        self._malformed_log = RateLimitedLog(log)
         self.duplicates = 0
         self.received = 0
         self._seen: dict[str, OrderedDict[int, tuple[float, float]]] = {}
@@ -159,18 +158,9 @@ class Subscriber:
             return AnglesEvent(topic, obj)
         except MessageError as exc:
             self.malformed += 1
-            self._log_malformed(topic_str, exc)
+            # one warning per message, at most 10 per 10 s (a flood is then counted)
+            self._malformed_log("skipping malformed message on %.200s: %s", topic_str, exc)
             return None
-
-    def _log_malformed(self, topic: str, exc: MessageError) -> None:
-        """One warning per malformed message, at most ~1 a second (then a count)."""
-        now = time.monotonic()
-        if now - self._malformed_logged_at >= 1.0:
-            extra = self.malformed - self._malformed_logged - 1
-            more = f" ({extra} more skipped since the last warning)" if extra > 0 else ""
-            log.warning("skipping malformed message on %.200s: %s%s", topic, exc, more)
-            self._malformed_logged_at = now
-            self._malformed_logged = self.malformed
 
     async def events(self) -> AsyncIterator[Event]:
         """Received events, forever (until the consumer stops iterating).

@@ -23,7 +23,7 @@ from typing import Any
 
 from streamprim.errors import ConfigError, MessageError
 from streamprim.messages import validate_tracker_id
-from streamprim.publish.broker import DEFAULT_URL, BrokerSettings
+from streamprim.publish.broker import DEFAULT_URL, BrokerSettings, redact_url
 from streamprim.publish.publisher import PublisherSettings
 
 DEFAULT_PORT = "/dev/fastrak"
@@ -122,6 +122,43 @@ KEYS: tuple[Key, ...] = (
         "STREAMPRIM_BROKER_CA_FILE",
         "--ca-file",
         "CA certificates for mqtts:// (default: the system's)",
+    ),
+    Key(
+        "broker",
+        "cert_file",
+        "path",
+        None,
+        "STREAMPRIM_BROKER_CERT_FILE",
+        "--cert-file",
+        "TLS client certificate (PEM) for mqtts://, for brokers that require one",
+    ),
+    Key(
+        "broker",
+        "key_file",
+        "path",
+        None,
+        "STREAMPRIM_BROKER_KEY_FILE",
+        "--key-file",
+        "private key (PEM) of the client certificate (default: in the certificate file)",
+    ),
+    Key(
+        "broker",
+        "connect_timeout_s",
+        "float",
+        5.0,
+        "STREAMPRIM_BROKER_CONNECT_TIMEOUT",
+        "--connect-timeout",
+        "how long one connection attempt may take, seconds",
+    ),
+    Key(
+        "broker",
+        "connect_retries",
+        "int",
+        2,
+        "STREAMPRIM_BROKER_CONNECT_RETRIES",
+        "--connect-retries",
+        "further attempts (with backoff) before replay gives up on the broker; "
+        "the live daemon never gives up",
     ),
     Key(
         "broker",
@@ -282,7 +319,14 @@ class ServiceConfig:
 
 def _convert(key: Key, value: Any, where: str) -> Any:
     def bad(expected: str) -> ConfigError:
-        shown = "***" if key.name == "password" else repr(value)
+        if key.name == "password":
+            shown = "***"
+        elif key.kind == "url" and isinstance(value, str):
+            shown = repr(redact_url(value))
+        else:
+            shown = repr(value)
+        if len(shown) > 80:
+            shown = f"{shown[:80]}... ({len(shown)} characters)"
         return ConfigError(f"{where}: {key.dotted}: expected {expected}, got {shown}")
 
     if value is None:
@@ -417,14 +461,28 @@ def resolve(
                 f"broker.password_file {pw_file}: cannot read: {exc.strerror or exc}"
             ) from exc
         password = lines[0] if lines else ""
-    broker = BrokerSettings.from_url(
-        values["broker.url"],
-        username=values["broker.username"],
-        password=password,
-        protocol=values["broker.protocol"],
-        ca_file=values["broker.ca_file"],
-        keepalive_s=values["broker.keepalive_s"],
-    )
+    _check_broker_numbers(values, origin)
+    try:
+        broker = BrokerSettings.from_url(
+            values["broker.url"],
+            username=values["broker.username"],
+            password=password,
+            protocol=values["broker.protocol"],
+            ca_file=values["broker.ca_file"],
+            cert_file=values["broker.cert_file"],
+            key_file=values["broker.key_file"],
+            keepalive_s=values["broker.keepalive_s"],
+            connect_timeout_s=values["broker.connect_timeout_s"],
+            connect_retries=values["broker.connect_retries"],
+        ).check()
+    except ConfigError as exc:
+        src = origin["broker.url"]
+        where = {
+            "flag": "flag --broker",
+            "env": "environment variable STREAMPRIM_BROKER",
+            "file": file_where,
+        }.get(src)
+        raise ConfigError(f"{where}: {exc}" if where and "URL" in str(exc) else str(exc)) from None
     publish = PublisherSettings(
         queue_size=values["publish.queue_size"],
         spool_dir=values["publish.spool_dir"],
@@ -443,6 +501,27 @@ def resolve(
         record_dir=values["record_dir"],
         source=origin,
     )
+
+
+def _check_broker_numbers(values: Mapping[str, Any], origin: Mapping[str, str]) -> None:
+    timeout = values["broker.connect_timeout_s"]
+    if not 0 < timeout <= 3600:
+        raise ConfigError(
+            f"broker.connect_timeout_s (from {origin['broker.connect_timeout_s']}): expected "
+            f"0 < seconds <= 3600, got {timeout:g}"
+        )
+    retries = values["broker.connect_retries"]
+    if not 0 <= retries <= 1000:
+        raise ConfigError(
+            f"broker.connect_retries (from {origin['broker.connect_retries']}): expected "
+            f"0..1000, got {retries}"
+        )
+    keepalive = values["broker.keepalive_s"]
+    if not 1 <= keepalive <= 65535:
+        raise ConfigError(
+            f"broker.keepalive_s (from {origin['broker.keepalive_s']}): expected 1..65535 "
+            f"seconds, got {keepalive}"
+        )
 
 
 def _trackers(

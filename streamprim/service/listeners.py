@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import sys
@@ -24,10 +25,12 @@ class PublisherListener(Listener):
     """Publishes segments (QoS 1), status, model card and optional angles for one tracker.
 
     ``counters`` is the pipeline's :class:`Counters` (read whenever a status goes out).
-    At start it waits up to ``connect_within_s`` for the first connection: refused
-    credentials are a :class:`~streamprim.errors.BrokerError` at once; a broker that is not
-    there is one too with ``require_connection`` (replay), else (the live daemon) a warning,
-    and segments queue until it comes.
+    At start it waits for the first connection: refused credentials are a
+    :class:`~streamprim.errors.BrokerError` at once; a broker that cannot be reached is one
+    too with ``require_connection`` (replay), else (the live daemon) a warning, and segments
+    queue until it comes. "Cannot be reached": ``1 + broker.connect_retries`` attempts
+    (each up to ``broker.connect_timeout_s``, with backoff in between) have failed and at
+    least ``broker.connect_timeout_s`` has passed; or ``connect_within_s``, when given.
     """
 
     def __init__(
@@ -37,7 +40,7 @@ class PublisherListener(Listener):
         counters: Counters,
         *,
         require_connection: bool = False,
-        connect_within_s: float = 3.0,
+        connect_within_s: float | None = None,
     ) -> None:
         self.broker = broker
         self.settings = settings
@@ -45,6 +48,7 @@ class PublisherListener(Listener):
         self.require_connection = require_connection
         self.connect_within_s = connect_within_s
         self.publisher: TrackerPublisher | None = None
+        self._waited_s = 0.0
 
     async def start(self, info: TrackerInfo) -> None:
         self.publisher = TrackerPublisher(
@@ -58,21 +62,47 @@ class PublisherListener(Listener):
         await self.publisher.__aenter__()
         try:
             # refused credentials are fatal at once; an absent broker only for replay
-            connected = await self.publisher.wait_connected(self.connect_within_s)
+            connected = await self._wait_first_connection()
         except BaseException:
             await self.publisher.close(flush_timeout_s=0.1)
             raise
         if not connected:
             if self.require_connection:
                 await self.publisher.close(flush_timeout_s=0.1)
+                tries = self.publisher.connect_failures
+                last = self.publisher.last_connect_error
                 raise BrokerError(
-                    f"cannot connect to broker {self.broker.url} within {self.connect_within_s} s"
+                    f"cannot connect to broker {self.broker.url}: {tries} attempts failed "
+                    f"within {self._waited_s:.1f} s"
+                    + (f" (last: {last})" if last else "")
+                    + "; more with --connect-retries / --connect-timeout"
                 )
             log.warning(
                 "tracker %s: broker %s not reachable yet; segments are queued until it is",
                 info.tracker,
                 self.broker.url,
             )
+
+    async def _wait_first_connection(self) -> bool:
+        pub = self.publisher
+        assert pub is not None
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        try:
+            if self.connect_within_s is not None:
+                return await pub.wait_connected(self.connect_within_s)
+            attempts = self.broker.connect_retries + 1
+            at_least = self.broker.connect_timeout_s
+            # a backstop: every attempt took its full timeout plus the longest backoff
+            at_most = attempts * (self.broker.connect_timeout_s + self.settings.backoff_max_s)
+            while True:
+                if await pub.wait_connected(0.05):
+                    return True
+                waited = loop.time() - t0
+                if (pub.connect_failures >= attempts and waited >= at_least) or waited > at_most:
+                    return False
+        finally:
+            self._waited_s = loop.time() - t0
 
     def wants(self, event: str) -> bool:
         if event == "angles":

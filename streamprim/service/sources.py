@@ -20,8 +20,10 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from streamprim.publish.ratelimit import RateLimitedLog
 from streamprim.recordings import OrientationKind, Recording, read_recording
 from streamprim.service.clock import Pacer
+from streamprim.stages.frames import JumpFilter
 
 log = logging.getLogger(__name__)
 
@@ -184,9 +186,11 @@ class LiveSource:
     Each read's records become one chunk (station samples in cm, with each record's read
     time as its time). Records the device flags (an error or BIT letter, e.g. a receiver out
     of the motion box) are left out and counted as faults, as are records the decoder
-    rejects and every transport fault (watchdog, lost port); faults and recoveries are
-    logged. An unreachable port at start is a :class:`DeviceError`; a port lost later is
-    reopened with backoff by the transport, and the stream goes on.
+    rejects and every transport fault (watchdog, lost port). Faults and recoveries are
+    logged one by one: flagged and rejected records at most 10 lines per 10 s (what is
+    held back is counted in the next line), transport faults always. An unreachable port
+    at start is a :class:`DeviceError`; a port lost later is reopened with backoff by the
+    transport, and the stream goes on.
     """
 
     def __init__(
@@ -211,6 +215,9 @@ class LiveSource:
         self._rejected_seen = 0
         self._last_t = -math.inf
         self._retimed_logged = -math.inf
+        self._jumps = JumpFilter()
+        self._rejected_by_reason: dict[str, int] = {}
+        self._fault_log = RateLimitedLog(log)
 
     def _on_event(self, ev: object) -> None:
         kind = getattr(ev, "kind", "")
@@ -223,6 +230,38 @@ class LiveSource:
             log.info("%s%s %s %s", who, kind, self.port, detail)
         elif kind == "opened":
             log.info("%sopened %s at %d baud", who, self.port, self.baud)
+
+    def _log_flagged(self, recs: list[Any]) -> None:
+        who = f"tracker {self.tracker}: " if self.tracker else ""
+        for r in recs:
+            what = (
+                f"error/BIT letter {r.error!r}"
+                + (" (out of the motion box)" if r.out_of_motion_box else "")
+                if not r.ok
+                else "no read time"
+            )
+            self._fault_log(
+                "%sserial fault on %s: record of station %s flagged by the device: %s; left out",
+                who,
+                self.port,
+                getattr(r, "station", "?"),
+                what,
+            )
+
+    def _log_rejected(self, by_reason: dict[str, int]) -> None:
+        who = f"tracker {self.tracker}: " if self.tracker else ""
+        for reason, n in by_reason.items():
+            new = n - self._rejected_by_reason.get(reason, 0)
+            for _ in range(min(new, 10)):  # the log holds back what exceeds its rate anyway
+                self._fault_log(
+                    "%sserial fault on %s: record rejected by the decoder (%s)",
+                    who,
+                    self.port,
+                    reason,
+                )
+            if new > 10:
+                self._fault_log.hold(new - 10)
+            self._rejected_by_reason[reason] = n
 
     def _in_time_order(self, recs: list[Any]) -> list[Any]:
         # The stages need strictly increasing sample times. The transport back-dates each
@@ -279,8 +318,11 @@ class LiveSource:
                 if len(good) != len(recs):
                     self.flagged += len(recs) - len(good)
                     self._faults += len(recs) - len(good)
+                    self._log_flagged([r for r in recs if not (r.ok and r.t is not None)])
                 good = self._in_time_order(good)
                 rejected = trk.decoder.stats.rejected_total
+                if rejected != self._rejected_seen:
+                    self._log_rejected(trk.decoder.stats.rejected)
                 faults = self._faults + (rejected - self._rejected_seen)
                 self._rejected_seen = rejected
                 self._faults = 0
@@ -289,6 +331,12 @@ class LiveSource:
                 t = np.fromiter((r.t for r in good), np.float64, len(good))
                 st = np.fromiter((r.station for r in good), np.int8, len(good))
                 xyz = np.array([r.position_cm for r in good], dtype=np.float64).reshape(-1, 3)
+                # a well-formed record whose position jumps further than an arm moves is
+                # damage (a flipped digit): left out and counted as a fault
+                keep = self._jumps.keep(t, st, xyz)
+                if not keep.all():
+                    faults += int((~keep).sum())
+                    t, st, xyz = t[keep], st[keep], xyz[keep]
                 yield StationChunk(t, st, xyz, arrived=arrived, faults=faults)
         finally:
             await trk.close()
