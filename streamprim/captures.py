@@ -41,18 +41,24 @@ def read_capture(
 
 
 def decoded_to_recording(
-    dec: DecodedCapture, *, keep_flagged: bool = False, source: str | None = None
+    dec: DecodedCapture,
+    *,
+    keep_flagged: bool = False,
+    source: str | None = None,
+    max_speed_cm_s: float | None = None,
 ) -> tuple[Recording, dict[str, int]]:
     """The CSV recording of a decoded capture and what was left out (counts).
 
     Positions become cm; the orientation columns are the first of Euler angles or the
-    quaternion in the output list; flagged records (unless ``keep_flagged``) and the rows
-    of incomplete frames are dropped.
+    quaternion in the output list; flagged records (unless ``keep_flagged``), records whose
+    position jumps further than an arm moves (:class:`~streamprim.stages.frames.JumpFilter`,
+    ``max_speed_cm_s``) and the rows of incomplete frames are dropped.
     """
     import numpy as np
 
     from streamprim.errors import RecordingError
     from streamprim.recordings import Recording, group_stations
+    from streamprim.stages.frames import MAX_SPEED_CM_S, JumpFilter
 
     table = dec.table
     pos = table.get("position")
@@ -74,7 +80,7 @@ def decoded_to_recording(
     if first is not None:
         ori = table.get(first)
         kind = first
-    left: dict[str, int] = {"flagged": 0, "incomplete_frames": 0}
+    left: dict[str, int] = {"flagged": 0, "jumps": 0, "incomplete_frames": 0}
     keep = np.ones(len(table), bool)
     flagged = table.error != 32
     if not keep_flagged:
@@ -85,6 +91,9 @@ def decoded_to_recording(
         keep &= np.isfinite(ori).all(axis=1)
     keep &= np.isfinite(pos).all(axis=1)
     idx = np.flatnonzero(keep)
+    jumps = JumpFilter(MAX_SPEED_CM_S if max_speed_cm_s is None else max_speed_cm_s)
+    idx = idx[jumps.keep(table.t[idx], table.station[idx], pos[idx] * dec.table.units.to_cm)]
+    left["jumps"] = jumps.rejected
     station = table.station[idx]
     stations = int(max(dec.formats))
     groups = group_stations(station, stations)
@@ -104,6 +113,8 @@ def decoded_to_recording(
         "converted_from": dec.table.units.value,
         "time": "read times" if dec.timed else "120 Hz ticks",
     }
+    if jumps.rejected:  # (a clean capture's CSV stays as it was)
+        meta["jumps_rejected"] = str(jumps.rejected)
     rec = Recording(
         t=table.t[sel].astype(np.float64),
         station=table.station[sel],

@@ -253,3 +253,69 @@ def test_csv_other_comments_after_data_are_still_fine() -> None:
     assert len(parse_recording(text)) == 2
     before = "# units=in\n" + HEAD + "0.0,1,10,20,30\n"
     assert parse_recording(before).xyz[0, 0] == pytest.approx(25.4)
+
+
+# -------------------------------------------------------------------------------------
+# a position that jumps further than an arm moves in one cycle
+
+
+def _walk(n: int, seed: int = 1) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.cumsum(rng.normal(0.0, 0.3, (n, 3)), axis=0)
+
+
+def test_a_lone_spike_is_left_out_and_the_sample_after_it_kept() -> None:
+    from streamprim.stages.frames import JumpFilter
+
+    t = np.arange(200) / 120.0
+    xyz = _walk(200)
+    xyz[50, 0] += 40.0  # a tens digit flipped
+    xyz[120, 2] -= 12.0
+    f = JumpFilter()
+    ok = f.keep(t, np.ones(200, np.int8), xyz)
+    assert np.flatnonzero(~ok).tolist() == [50, 120]
+    assert f.rejected == 2
+
+
+def test_after_a_real_jump_only_its_first_sample_is_lost() -> None:
+    from streamprim.stages.frames import JumpFilter
+
+    t = np.arange(100) / 120.0
+    xyz = _walk(100)
+    xyz[40:] += 80.0  # the receiver came back into range elsewhere
+    ok = JumpFilter().keep(t, np.ones(100, np.int8), xyz)
+    assert np.flatnonzero(~ok).tolist() == [40]
+
+
+def test_the_jump_rule_is_per_station_and_the_same_sample_by_sample() -> None:
+    from streamprim.stages.frames import JumpFilter
+
+    n = 4 * 120
+    st = np.tile(np.arange(1, 5, dtype=np.int8), 120)
+    t = np.arange(n) / 120.0
+    xyz = _walk(n) + 30.0 * st[:, None]  # stations 30 cm apart: no jump between them
+    xyz[[101, 202, 303]] += [0.0, 55.0, 0.0]
+    whole = JumpFilter().keep(t, st, xyz)
+    f = JumpFilter()
+    one_by_one = np.concatenate(
+        [f.keep(t[i : i + 1], st[i : i + 1], xyz[i : i + 1]) for i in range(n)]
+    )
+    assert np.array_equal(whole, one_by_one)
+    assert np.flatnonzero(~whole).tolist() == [101, 202, 303]
+
+
+def test_decode_leaves_out_a_record_whose_tens_digit_was_flipped(real_capture: Path) -> None:
+    data = bytearray(real_capture.read_bytes())
+    clean = decode_capture(parse_capture(bytes(data)), output_list=REAL_LIST, units=Units.CM)
+    clean_rec, clean_left = decoded_to_recording(clean)
+    assert clean_left["jumps"] == 0  # the real capture moves like an arm
+    # record 1000's x "-38.79"-like field: its tens digit changed by 3
+    at = int(clean.table.offset[1000]) + 3 + 1 + 2  # header, space, two spaces of %7.2f
+    assert chr(data[at]).isdigit()
+    data[at] = ord(str((int(chr(data[at])) + 3) % 10))
+    dec = decode_capture(parse_capture(bytes(data)), output_list=REAL_LIST, units=Units.CM)
+    assert dec.stats.rejected_total == clean.stats.rejected_total  # well formed, in range
+    rec, left = decoded_to_recording(dec)
+    assert left["jumps"] == 1
+    assert len(rec) == len(clean_rec) - 1
+    assert rec.metadata["jumps_rejected"] == "1"

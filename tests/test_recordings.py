@@ -431,7 +431,8 @@ def test_a_capture_keeps_the_rows_of_its_complete_frames_only(tmp_path: Path) ->
     rec = Recording(
         t=(np.arange(n) / 120.0)[keep],
         station=np.tile(np.arange(1, 5), 60)[keep],
-        xyz=np.round(rng.normal(0.0, 30.0, (n, 3)), 2)[keep],
+        # an arm's motion (a random walk): a jump beyond what an arm does is left out
+        xyz=np.round(np.cumsum(rng.normal(0.0, 0.3, (n, 3)), axis=0), 2)[keep],
     )
     path = tmp_path / "gaps.capture"
     write_capture_of(rec, path, chunk_records=3)
@@ -442,4 +443,4 @@ def test_a_capture_keeps_the_rows_of_its_complete_frames_only(tmp_path: Path) ->
     assert len(got) == len(rows) == 4 * 55
     assert np.array_equal(got.station, rec.station[rows])
     assert np.allclose(got.xyz, rec.xyz[rows], atol=0.006)  # the ASCII record's 2 decimals
-    assert left == {"flagged": 0, "incomplete_frames": len(rec) - len(rows)}
+    assert left == {"flagged": 0, "jumps": 0, "incomplete_frames": len(rec) - len(rows)}

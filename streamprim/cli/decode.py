@@ -122,6 +122,10 @@ def summary(dec: DecodedCapture, left: dict[str, int], rows: int) -> str:
             + ", ".join(f"station {s}: {n}" for s, n in sorted(dec.phantom_stations.items()))
             + ")"
         )
+    if left.get("jumps"):
+        lines.append(
+            f"left out {left['jumps']} records whose position jumped further than an arm moves"
+        )
     if left.get("incomplete_frames"):
         lines.append(f"left out {left['incomplete_frames']} rows of incomplete frames")
     if dec.capture.truncated_bytes:

@@ -389,4 +389,95 @@ def take_whole_frames(
     return ok
 
 
-__all__ = ["AssembledFrames", "FrameAssembler", "IncompleteFrame", "take_whole_frames"]
+# --------------------------------------------------------------------------------------
+# continuity of each station's positions
+
+MAX_SPEED_CM_S = 1000.0
+"""Fastest a receiver on an arm moves (10 m/s: a hand's peak speed in a fast throw is
+below it); a step beyond it in one cycle is damage (a flipped digit), not motion."""
+JUMP_SLACK_CM = 0.5
+"""Added to the step allowed, for the tracker's noise and rounding."""
+MIN_STEP_S = 1.0 / 120.0
+"""The shortest time between two samples of one station (the FASTRAK's 120 Hz cycle)."""
+
+
+class JumpFilter:
+    """Rejects the samples whose position jumps further than an arm can move.
+
+    A record can be well formed and in range and still wrong: one flipped tens digit moves
+    a receiver 10-90 cm in 1/120 s. That needs the station's previous samples, so it is a
+    stage of the station stream, not of the codec (which checks each record on its own).
+
+    The rule, per station, causal (no added latency): a sample is rejected when it is
+    further than ``max_speed_cm_s * dt + JUMP_SLACK_CM`` (``dt`` at least
+    :data:`MIN_STEP_S`) from both the last sample kept and the sample just before it. A
+    lone spike is rejected and the sample after it kept (it is near the last one kept);
+    after a real jump (a receiver back in range, samples lost) only the first sample is
+    lost, since the second is near the first. State: the last sample kept and the last
+    seen, per station; :attr:`rejected` counts.
+    """
+
+    def __init__(self, max_speed_cm_s: float = MAX_SPEED_CM_S) -> None:
+        if not max_speed_cm_s > 0:
+            raise RecordingError(f"max_speed_cm_s must be > 0; got {max_speed_cm_s!r}")
+        self.max_speed = float(max_speed_cm_s)
+        self.rejected = 0
+        self._kept: dict[int, tuple[float, FloatArray]] = {}
+        self._seen: dict[int, tuple[float, FloatArray]] = {}
+
+    def _near(self, dt: FloatArray, step: FloatArray) -> NDArray[np.bool_]:
+        out: NDArray[np.bool_] = step <= self.max_speed * np.maximum(dt, MIN_STEP_S) + (
+            JUMP_SLACK_CM
+        )
+        return out
+
+    def keep(self, t: ArrayLike, station: ArrayLike, xyz: ArrayLike) -> NDArray[np.bool_]:
+        """Which of these samples (in stream order: ``t`` ``(m,)`` s, ``station`` ``(m,)``,
+        ``xyz`` ``(m, 3)`` cm) to keep; the state carries over to the next call."""
+        tt = np.asarray(t, dtype=np.float64).reshape(-1)
+        st = np.asarray(station).reshape(-1)
+        pos = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+        ok = np.ones(tt.shape[0], dtype=bool)
+        for s in np.unique(st).tolist():
+            idx = np.flatnonzero(st == s)
+            ts, ps = tt[idx], pos[idx]
+            seen = self._seen.get(s)
+            kept = self._kept.get(s)
+            if seen is None:  # a station's first sample: nothing to compare with
+                t_prev = np.concatenate([ts[:1], ts[:-1]])
+                p_prev = np.concatenate([ps[:1], ps[:-1]])
+            else:
+                t_prev = np.concatenate([[seen[0]], ts[:-1]])
+                p_prev = np.concatenate([seen[1][None, :], ps[:-1]])
+            acc = self._near(ts - t_prev, np.linalg.norm(ps - p_prev, axis=1))
+            if not acc.all():
+                # the few samples far from the one before them: kept when near the last
+                # sample kept (a loop over those only, in order)
+                # (a station's first sample is always kept, so ``kept`` is set when
+                # ``seen`` is; j == 0 is far only when compared with ``seen``)
+                ref = kept if kept is not None else (float(ts[0]), ps[0])
+                for j in np.flatnonzero(~acc).tolist():
+                    if j > 0 and acc[j - 1]:
+                        ref = (float(ts[j - 1]), ps[j - 1])
+                    near = self._near(
+                        np.array([ts[j] - ref[0]]), np.array([np.linalg.norm(ps[j] - ref[1])])
+                    )
+                    acc[j] = bool(near[0])
+                    if acc[j]:
+                        ref = (float(ts[j]), ps[j])
+            good = np.flatnonzero(acc)
+            if good.size:
+                self._kept[s] = (float(ts[good[-1]]), ps[good[-1]].copy())
+            self._seen[s] = (float(ts[-1]), ps[-1].copy())
+            ok[idx] = acc
+        self.rejected += int((~ok).sum())
+        return ok
+
+
+__all__ = [
+    "AssembledFrames",
+    "FrameAssembler",
+    "IncompleteFrame",
+    "JumpFilter",
+    "take_whole_frames",
+]
