@@ -326,7 +326,8 @@ def test_bad_bvh_files_name_file_and_line(tmp_path: Path) -> None:
     # absurd sizes
     e = _bad(GOOD.replace("Frames: 20", "Frames: 999999999"), tmp_path)
     assert "Frames" in e.reason
-    e = _bad(GOOD.replace("Frame Time: ", "Frame Time: 1e9 "), tmp_path)
+    e = _bad(GOOD.replace("Frame Time: 0.0083333333", "Frame Time: 1e9"), tmp_path)
+    assert "Frame Time" in e.reason
     deep = "HIERARCHY\nROOT j0\n{\nOFFSET 0 0 0\n" + "".join(
         f"JOINT j{i}\n{{\nOFFSET 0 0 1\n" for i in range(1, 200)
     )
@@ -334,6 +335,42 @@ def test_bad_bvh_files_name_file_and_line(tmp_path: Path) -> None:
     assert "nested deeper" in e.reason or "MOTION" in e.reason
     e = _bad(deep + "}\n" * 200 + "MOTION\nFrames: 1\nFrame Time: 0.01\n\n", tmp_path)
     assert "nested deeper" in e.reason
+
+
+def test_files_over_the_size_limit_are_refused_unread(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import streamprim.mocap.clip as clip_mod
+
+    monkeypatch.setattr(clip_mod, "MAX_FILE_BYTES", 1000)
+    e = _bad(GOOD, tmp_path)
+    assert "limit is 1000" in e.reason
+    monkeypatch.undo()
+    p = tmp_path / "binary.bvh"
+    p.write_bytes(b"HIERARCHY\n\xff\xfe\x00")
+    with pytest.raises(MocapError, match=r"binary\.bvh, line 2: not a text file"):
+        load_clips([p])
+
+
+def test_mixamo_names_and_units_in_metres() -> None:
+    ang = _angles(200)
+    text = synth_bvh(ang).replace("Right", "mixamorig:Right").replace("Left", "mixamorig:Left")
+    it = import_clip(parse_bvh(text, source="m.bvh"), "m", QUIET)
+    assert it.info["joints"]["upper"] == "mixamorig:RightArm"
+    n = len(it.truth_t)
+    np.testing.assert_allclose(it.truth_angles, ang[::4][:n], atol=1e-5)
+    # the same skeleton in metres: the unit is inferred from the arm's size
+    import re
+
+    metres = re.sub(
+        r"OFFSET (\S+) (\S+) (\S+)",
+        lambda m: "OFFSET " + " ".join(f"{float(v) / 100:g}" for v in m.groups()),
+        synth_bvh(ang),
+    )
+    it_m = import_clip(parse_bvh(metres, source="m.bvh"), "m", QUIET)
+    assert it_m.info["length_units"] == "m"
+    assert it_m.info["anthropometry"]["upper_arm_cm"] == pytest.approx(30.0)
+    np.testing.assert_allclose(it_m.truth_angles, ang[::4][:n], atol=1e-5)
 
 
 def test_unknown_joints_and_no_arm(tmp_path: Path) -> None:
@@ -428,6 +465,11 @@ def test_every_shared_file_parses_and_imports() -> None:
             assert it.info["joints"]["trunk"] == "thorax"
             # CMU's forearm twist lives in rwrist
             assert it.info["twist_range_deg"]["rwrist"] > 5.0
+    # the ASF/AMC conventions: the elbow's angle is rradius's one degree of freedom
+    walk = dict(clips)["07_05-walk"]
+    it = import_clip(walk, "07_05-walk", ImportOptions())
+    rradius = walk.motion[:, walk.rot_cols[walk.index("rradius")][0]]
+    np.testing.assert_allclose(it.truth_angles[:, 3], rradius[::4][: len(it.truth_t)], atol=1e-6)
 
 
 def test_angles_truth_reports_the_errors_of_what_it_wrote(
