@@ -7,8 +7,13 @@
 #
 # Environment (or a .env file beside this one): FASTRAK_DEVICE (host serial device,
 # default /dev/fastrak, see drivers/udev/99-fastrak.rules), DIALOUT_GID (the host's dialout
-# group id, default 20), TRACKER (tracker id, default arm1), MQTT_PORT (host port, 1883).
+# group id, default 20), TRACKER (tracker id, default arm1), MQTT_PORT (host port, 1883),
+# MQTT_BIND (host address the broker is published on, default 127.0.0.1: this host only).
 # docker/README.md explains each service.
+#
+# The broker requires a user name and password: its entrypoint creates the account
+# "streamprim" with a random password at the first start, in the mqtt-secrets volume, which
+# the streamprim services mount read-only (STREAMPRIM_BROKER_PASSWORD_FILE).
 
 name: streamprim
 
@@ -22,18 +27,27 @@ x-streamprim: &streamprim
   depends_on:
     mosquitto:
       condition: service_healthy
+  environment: &broker-credentials
+    STREAMPRIM_BROKER: mqtt://mosquitto:1883
+    STREAMPRIM_BROKER_USERNAME: streamprim
+    STREAMPRIM_BROKER_PASSWORD_FILE: /run/secrets/mqtt/streamprim.password
+  volumes: &secrets-ro
+    - mqtt-secrets:/run/secrets/mqtt:ro
 
 services:
   mosquitto:
     image: eclipse-mosquitto:2
     restart: unless-stopped
+    entrypoint: ["/bin/sh", "/mosquitto-entrypoint.sh"]
     ports:
-      - "${MQTT_PORT:-1883}:1883"
+      - "${MQTT_BIND:-127.0.0.1}:${MQTT_PORT:-1883}:1883"
     volumes:
       - ./mosquitto.conf:/mosquitto/config/mosquitto.conf:ro
+      - ./mosquitto-entrypoint.sh:/mosquitto-entrypoint.sh:ro
       - mosquitto-data:/mosquitto/data
+      - mqtt-secrets:/mosquitto/secrets
     healthcheck:
-      test: ["CMD", "mosquitto_sub", "-h", "localhost", "-t", "$$SYS/broker/uptime", "-C", "1", "-W", "3"]
+      test: ["CMD-SHELL", "mosquitto_sub -h localhost -u streamprim -P \"$$(cat /mosquitto/secrets/streamprim.password)\" -t '$$SYS/broker/uptime' -C 1 -W 3"]
       interval: 10s
       timeout: 5s
       retries: 5
@@ -55,9 +69,10 @@ services:
     group_add:
       - "${DIALOUT_GID:-20}"
     environment:
-      STREAMPRIM_BROKER: mqtt://mosquitto:1883
+      <<: *broker-credentials
       STREAMPRIM_TRACKER: ${TRACKER:-arm1}
     volumes:
+      - mqtt-secrets:/run/secrets/mqtt:ro
       - streamprim-state:/var/lib/streamprim
     healthcheck:
       test: ["CMD", "streamprim", "-q", "health", "--broker", "mqtt://mosquitto:1883", "--tracker", "${TRACKER:-arm1}", "--timeout", "5"]
@@ -95,4 +110,5 @@ services:
 
 volumes:
   mosquitto-data:
+  mqtt-secrets:
   streamprim-state:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import json
+import os
 import re
 import shlex
 import shutil
@@ -21,6 +22,7 @@ import sys
 import threading
 import tomllib
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -33,6 +35,7 @@ DOCKER = ROOT / "docker"
 COMPOSE = DOCKER / "compose.yaml"
 DOCKERFILE = DOCKER / "Dockerfile"
 MOSQUITTO_CONF = DOCKER / "mosquitto.conf"
+ENTRYPOINT = DOCKER / "mosquitto-entrypoint.sh"
 UNIT = ROOT / "drivers" / "systemd" / "streamprim.service"
 UNIT_CONFIG = ROOT / "drivers" / "systemd" / "streamprim.toml"
 UDEV = ROOT / "drivers" / "udev" / "99-fastrak.rules"
@@ -207,30 +210,99 @@ def test_every_dockerfile_command_is_a_real_subcommand() -> None:
 # ---------------------------------------------------------------------------- Mosquitto
 
 
-@pytest.mark.broker
-def test_mosquitto_conf_starts_a_broker_that_keeps_retained_messages(tmp_path: Path) -> None:
-    """The shipped config, with only its port and data directory moved, runs on Mosquitto 2."""
-    require_mosquitto()
+def test_the_shipped_broker_is_secured_by_default(compose: dict[str, object]) -> None:
+    """Authentication on, and the port published on the host's loopback only by default."""
+    text = MOSQUITTO_CONF.read_text()
+    active = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
+    assert "allow_anonymous false" in active
+    assert "allow_anonymous true" not in active
+    assert "password_file /mosquitto/secrets/passwd" in active
+    services = _services(compose)
+    broker = services["mosquitto"]
+    assert broker["entrypoint"] == ["/bin/sh", "/mosquitto-entrypoint.sh"]
+    mounts = [interpolate(v) for v in broker["volumes"]]  # type: ignore[attr-defined]
+    script = next(m for m in mounts if m.endswith(":/mosquitto-entrypoint.sh:ro"))
+    assert (DOCKER / script.split(":")[0]).resolve() == ENTRYPOINT
+    assert "mqtt-secrets:/mosquitto/secrets" in mounts
+    assert [interpolate(p) for p in broker["ports"]] == ["127.0.0.1:1883:1883"]  # type: ignore[attr-defined]
+    # the broker's own health check authenticates too
+    assert "-u streamprim" in " ".join(broker["healthcheck"]["test"])  # type: ignore[index]
+    # every streamprim service has the account, through a file on the read-only volume
+    for name in ("streamprim", "emulator", "listener"):
+        svc = services[name]
+        env = svc["environment"]
+        assert env["STREAMPRIM_BROKER_USERNAME"] == "streamprim", name  # type: ignore[index]
+        pw_file = env["STREAMPRIM_BROKER_PASSWORD_FILE"]  # type: ignore[index]
+        assert pw_file == "/run/secrets/mqtt/streamprim.password", name
+        assert "mqtt-secrets:/run/secrets/mqtt:ro" in svc["volumes"], name  # type: ignore[operator]
+    assert "mqtt-secrets" in compose["volumes"]  # type: ignore[operator]
+
+
+def _paho(port: int, user: str | None = None, password: str | None = None) -> tuple[Any, Any]:
+    """Connect with paho; (client, the CONNACK reason code)."""
     import paho.mqtt.client as paho
 
+    got: list[Any] = []
+    done = threading.Event()
+    c = paho.Client(paho.CallbackAPIVersion.VERSION2, protocol=paho.MQTTv5)
+    if user is not None:
+        c.username_pw_set(user, password)
+
+    def on_connect(client: Any, userdata: Any, flags: Any, rc: Any, props: Any = None) -> None:
+        got.append(rc)
+        done.set()
+
+    c.on_connect = on_connect
+    c.connect("127.0.0.1", port)
+    c.loop_start()
+    assert done.wait(5), "no CONNACK"
+    return c, got[0]
+
+
+@pytest.mark.broker
+def test_the_shipped_broker_refuses_anonymous_clients_and_keeps_retained_messages() -> None:
+    """docker/mosquitto-entrypoint.sh on the real Mosquitto with the shipped config, moved
+    only to a free port and a temporary directory: it creates the account at the first
+    start, refuses an anonymous client and a wrong password, accepts the account, keeps a
+    retained message and the same password across a restart."""
+    require_mosquitto()
+    import tempfile
+
+    # Started as root, Mosquitto drops to its own user: the directory must be reachable
+    # by it (pytest's tmp_path is private to root).
+    work = Path(tempfile.mkdtemp(prefix="streamprim-broker-"))
+    work.chmod(0o755)
+    try:
+        _run_the_shipped_broker(work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _run_the_shipped_broker(work: Path) -> None:
     port = free_port()
-    data = tmp_path / "data"
-    data.mkdir(mode=0o777)
-    data.chmod(0o777)  # mosquitto drops root privileges to its own user
+    data, secrets = work / "data", work / "secrets"
+    data.mkdir()
+    data.chmod(0o777)
     text = MOSQUITTO_CONF.read_text()
     assert "\nlistener 1883\n" in text
     assert "persistence_location /mosquitto/data/" in text
-    conf = tmp_path / "mosquitto.conf"
+    conf = work / "mosquitto.conf"
     conf.write_text(
-        text.replace("\nlistener 1883\n", f"\nlistener {port} 127.0.0.1\n").replace(
-            "/mosquitto/data/", f"{data}/"
+        text.replace("\nlistener 1883\n", f"\nlistener {port} 127.0.0.1\n")
+        .replace("/mosquitto/data/", f"{data}/")
+        .replace("/mosquitto/secrets/", f"{secrets}/")
+    )
+    env = {
+        **os.environ,
+        "MOSQUITTO_CONFIG": str(conf),
+        "MOSQUITTO_SECRETS": str(secrets),
+        "MOSQUITTO_BIN": shutil.which("mosquitto") or "/usr/sbin/mosquitto",
+    }
+
+    def start() -> subprocess.Popen[bytes]:
+        proc = subprocess.Popen(
+            ["/bin/sh", str(ENTRYPOINT)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
         )
-    )
-    binary = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
-    proc = subprocess.Popen(
-        [binary, "-c", str(conf)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT
-    )
-    try:
 
         def listening() -> bool:
             assert proc.poll() is None, proc.stdout.read().decode() if proc.stdout else ""
@@ -241,24 +313,60 @@ def test_mosquitto_conf_starts_a_broker_that_keeps_retained_messages(tmp_path: P
                 return False
 
         wait_until(listening, 10, "mosquitto to listen with docker/mosquitto.conf")
-        pub = paho.Client(paho.CallbackAPIVersion.VERSION2, protocol=paho.MQTTv5)
-        pub.connect("127.0.0.1", port)
-        pub.loop_start()
+        return proc
+
+    proc = start()
+    try:
+        password = (secrets / "streamprim.password").read_text().strip()
+        assert len(password) == 32
+        assert password not in (secrets / "passwd").read_text()  # stored hashed
+        assert (secrets / "passwd").stat().st_mode & 0o077 == 0
+        c, rc = _paho(port)
+        assert rc.is_failure, str(rc)  # anonymous: refused
+        assert "authori" in str(rc).lower(), str(rc)
+        c.loop_stop()
+        c, rc = _paho(port, "streamprim", "wrong")
+        assert rc.is_failure, str(rc)
+        c.loop_stop()
+        pub, rc = _paho(port, "streamprim", password)
+        assert not rc.is_failure, str(rc)
         pub.publish(
             "streamprim/arm1/status", b'{"state":"online"}', qos=1, retain=True
         ).wait_for_publish(5)
         pub.loop_stop()
         pub.disconnect()
+    finally:
+        proc.terminate()
+        proc.wait(5)
+    proc = start()  # the second start keeps the account and the retained message
+    try:
+        assert (secrets / "streamprim.password").read_text().strip() == password
         got: list[bytes] = []
-        sub = paho.Client(paho.CallbackAPIVersion.VERSION2, protocol=paho.MQTTv5)
+        sub, rc = _paho(port, "streamprim", password)
+        assert not rc.is_failure, str(rc)
         sub.on_message = lambda c, u, m: got.append(m.payload)
-        sub.connect("127.0.0.1", port)
         sub.subscribe("streamprim/+/status", qos=1)
-        sub.loop_start()
         wait_until(lambda: bool(got), 5, "the retained status")
         sub.loop_stop()
         sub.disconnect()
         assert got == [b'{"state":"online"}']
+        # and streamprim's own client, with the password file, as the compose services do
+        res = subprocess.run(
+            [sys.executable, "-m", "streamprim", "health", "--broker",
+             f"mqtt://127.0.0.1:{port}", "--tracker", "arm1", "--timeout", "3"],
+            capture_output=True, text=True, timeout=60,
+            env={**os.environ, "STREAMPRIM_BROKER_USERNAME": "streamprim",
+                 "STREAMPRIM_BROKER_PASSWORD_FILE": str(secrets / "streamprim.password")},
+        )  # fmt: skip
+        assert res.returncode == 0, res.stderr
+        assert res.stdout.startswith("arm1: online")
+        res = subprocess.run(
+            [sys.executable, "-m", "streamprim", "health", "--broker",
+             f"mqtt://127.0.0.1:{port}", "--tracker", "arm1", "--timeout", "3"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert res.returncode == 1
+        assert "refused the credentials of anonymous client" in res.stderr
     finally:
         proc.terminate()
         proc.wait(5)
