@@ -182,7 +182,9 @@ def test_pronation_in_the_hand_joint_turns_the_forearm_sensors() -> None:
     # the angles do not see the twist (no DOF in the model) ...
     n = len(it.truth_t)
     np.testing.assert_allclose(it.truth_angles, ang[::4][:n], atol=1e-5)
+    # found where it lives: in the hand joint, not in the forearm joint (a hinge)
     assert it.info["twist_range_deg"]["RightHand"] > 90
+    assert it.info["twist_range_deg"]["RightForeArm"] < 1e-6
     # ... but station 2 turns about the forearm by it: its offset in the model's forearm
     # frame rotates about z by the twist (up to one constant)
     fr = it.recording.frames()

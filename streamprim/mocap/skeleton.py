@@ -398,11 +398,17 @@ def arm_motion(
     # where the forearm's twist lives: each joint from the forearm down to the hand
     f_axis = unit(wrist - elbow)
     twist: dict[str, float] = {}
+
+    def spread(g: FloatArray, prev: FloatArray) -> float:
+        tw = np.degrees(twist_angle(g @ np.swapaxes(prev, 1, 2), f_axis))
+        return float(np.percentile(tw, 97.5) - np.percentile(tw, 2.5))
+
+    # the forearm joint's own twist, relative to the upper arm (a hinge has none)
     prev = w_fo @ rest_fo.T
+    twist[clip.names[arm.forearm]] = spread(prev, w_up @ mat(rest[arm.upper]).T)
     for j in chain[chain.index(arm.forearm) + 1 :]:
         g = mat(rot[j]) @ mat(rest[j]).T
-        tw = np.degrees(twist_angle(g @ np.swapaxes(prev, 1, 2), f_axis))
-        twist[clip.names[j]] = float(np.percentile(tw, 97.5) - np.percentile(tw, 2.5))
+        twist[clip.names[j]] = spread(g, prev)
         prev = g
     return ArmMotion(
         t=np.asarray(times, dtype=np.float64),

@@ -79,7 +79,6 @@ def _align(local_z: FloatArray, local_x: FloatArray) -> FloatArray:
 def segment_frames(m: ArmMotion) -> Segments:
     """The three segments' frames in the project's convention (see the module doc)."""
     u, f, x_geo, er = _geometry(m)
-    n = u.shape[0]
     w = _weights(np.degrees(er)) * np.sin(er) ** 2
     fallback = False
     if float(w.sum()) < 1e-6:
@@ -112,7 +111,6 @@ def segment_frames(m: ArmMotion) -> Segments:
     forearm = turned @ a_f
     hand = m.w_hand @ m.rest_hand.T @ m.rest_forearm @ a_f
     bent = int(np.count_nonzero(np.degrees(er) > BLEND_DEG[1]))
-    del n
     return Segments(upper, forearm, hand, bent, fallback)
 
 
