@@ -153,7 +153,9 @@ def bench_ik_real(quick: bool, out: Path) -> dict[str, Any]:
         "orientation by the live path (self-calibrating). Medians over the calibrated clips "
         "of per-clip RMS (deg; hr where the true elbow is bent > 20 deg; elbow position cm). "
         f"Skin, with orientation: sfe {f(first['sfe'])}, saa {f(first['saa'])}, hr "
-        f"{f(first['hr'])}, er {f(first['er'])}, elbow {f(first['elbow_cm'])} cm. Reading "
+        f"{f(first['hr'])}, er {f(first['er'])}, elbow {f(first['elbow_cm'])} cm; worst "
+        + ", ".join(f"{k} {v}" for k, v in worst[0].items() if k != "case")
+        + ". Reading "
         f"the files took {load_s:.1f} s, importing them {import_s:.1f} s; the whole run "
         f"{elapsed:.0f} s."
     )
