@@ -319,3 +319,41 @@ def test_decode_leaves_out_a_record_whose_tens_digit_was_flipped(real_capture: P
     assert left["jumps"] == 1
     assert len(rec) == len(clean_rec) - 1
     assert rec.metadata["jumps_rejected"] == "1"
+
+
+def _live_samples(url: str, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    import asyncio
+
+    from streamprim.service.sources import LiveSource
+
+    async def run() -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        agen = LiveSource(url, stations=2).chunks()
+        chunks = []
+        async for ch in agen:
+            chunks.append(ch)
+            if sum(len(c.t) for c in chunks) >= n:
+                break
+        await agen.aclose()
+        return (
+            np.concatenate([c.t for c in chunks]),
+            np.concatenate([c.station for c in chunks]),
+            np.concatenate([c.xyz for c in chunks]),
+            sum(c.faults for c in chunks),
+        )
+
+    return asyncio.run(run())
+
+
+def test_live_source_leaves_out_flipped_digits_that_jump_and_counts_them() -> None:
+    # the emulator replaces one digit in 20 records; at 120 Hz an arm moves < 8.8 cm a
+    # record, so a changed tens digit (10-90 cm) must not reach the stages
+    from streamprim.stages.frames import JUMP_SLACK_CM, MAX_SPEED_CM_S, MIN_STEP_S
+
+    url = "fastrak-sim://hostile-live?stations=2&faults=flip=0.05&seed=4&clock=virtual"
+    t, st, xyz, faults = _live_samples(url, 1200)
+    for s in (1, 2):
+        m = st == s
+        step = np.linalg.norm(np.diff(xyz[m], axis=0), axis=1)
+        allowed = MAX_SPEED_CM_S * np.maximum(np.diff(t[m]), MIN_STEP_S) + JUMP_SLACK_CM
+        assert (step <= allowed).all()
+    assert faults >= 8  # about 60 flips, a quarter in a tens or hundreds digit

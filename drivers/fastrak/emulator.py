@@ -227,7 +227,7 @@ class Motion:
 # -------------------------------------------------------------------------------------
 # faults
 
-RECORD_FAULTS = ("garbage", "truncate", "runtogether", "stray", "lost")
+RECORD_FAULTS = ("garbage", "truncate", "runtogether", "stray", "lost", "flip")
 EPISODE_FAULTS = ("oob", "silence", "unplug")
 FAULT_KINDS = RECORD_FAULTS + EPISODE_FAULTS
 _DEFAULT_ARG = {"garbage": 16.0, "oob": 1.0, "silence": 1.0, "unplug": 1.0}
@@ -273,7 +273,9 @@ def parse_faults(spec: str | FaultPlan | None) -> FaultPlan:
       device time (episode faults start at T exactly).
 
     KIND is one of ``garbage`` (ARG: at most this many random bytes, default 16),
-    ``truncate``, ``runtogether``, ``stray``, ``lost``, ``oob`` (the record's receiver
+    ``truncate``, ``runtogether``, ``stray``, ``lost``, ``flip`` (a digit of the record
+    replaced by another, in binary one bit of a byte inverted: the record stays well formed,
+    only the checks of its values can catch it), ``oob`` (the record's receiver
     reports BIT letter ``x`` for ARG seconds, default 1), ``silence`` (the device neither
     sends nor listens for ARG s) and ``unplug`` (the port vanishes for ARG s). A record
     gets at most one fault. Example: ``lost=0.01,stray=0.01,silence@5:1.5,unplug@10:2``.
@@ -653,6 +655,16 @@ class FastrakDevice:
         if kind == "stray":
             at = int(rng.integers(1, L))
             return rec[:at] + bytes([int(rng.integers(0, 256))]) + rec[at:]
+        if kind == "flip":
+            digits = [i for i in range(3, L) if 0x30 <= rec[i] <= 0x39]
+            out = bytearray(rec)
+            if digits:
+                at = digits[int(rng.integers(0, len(digits)))]
+                out[at] = 0x30 + (rec[at] - 0x30 + int(rng.integers(1, 10))) % 10
+            else:
+                at = int(rng.integers(3, L))
+                out[at] ^= 1 << int(rng.integers(0, 8))
+            return bytes(out)
         # lost
         at = int(rng.integers(0, L))
         return rec[:at] + rec[at + 1 :]
