@@ -418,6 +418,20 @@ def test_amc_finds_its_asf_by_the_cmu_naming(tmp_path: Path) -> None:
     rec = read_recording(tmp_path / "o" / "07_05-walk.csv")
     assert rec.metadata["subject"] == "cmu-07"
     assert rec.metadata["label"] == "walk"
+    # another trial of the same subject: the same straps (placement), its own noise
+    other = tmp_path / "07_06-walk.amc"
+    other.write_text(amc.read_text())
+    assert main(["import", str(other), "--out", str(tmp_path / "o")]) == 0
+    infos = [
+        json.loads((tmp_path / "o" / f"{n}.json").read_text()) for n in ("07_05-walk", "07_06-walk")
+    ]
+    assert infos[0]["placement"] == infos[1]["placement"]
+    assert infos[0]["shoulder_cm"] == infos[1]["shoulder_cm"]
+    csvs = [
+        (tmp_path / "o" / f"{n}.csv").read_text().split("t,station")[1]
+        for n in ("07_05-walk", "07_06-walk")
+    ]
+    assert csvs[0] != csvs[1]
     (tmp_path / "07-walk.asf").unlink()
     assert main(["import", str(amc), "--out", str(tmp_path / "o")]) == 2
 

@@ -129,7 +129,11 @@ def import_clip(clip: MocapClip, name: str, opts: ImportOptions | None = None) -
     upper = float(np.median(np.linalg.norm(motion.elbow - motion.shoulder, axis=1)))
     fore = float(np.median(np.linalg.norm(motion.wrist - motion.elbow, axis=1)))
     hand = HAND_TO_FOREARM * fore
-    rng = np.random.default_rng(_seed_for(opts.seed, name))
+    labels = clip_labels(name)
+    subject = f"cmu-{labels['cmu_subject']}" if "cmu_subject" in labels else name
+    # placement, mounting and the shoulder's place: per subject (a session's straps); the
+    # sway and the noise: per clip
+    rng = np.random.default_rng(_seed_for(opts.seed, subject))
     drawn = draw_placement(rng, upper, fore, hand, opts.on_axis)
     shoulder0 = np.array(
         [rng.uniform(20.0, 35.0), rng.uniform(8.0, 20.0), rng.uniform(-22.0, -10.0)]
@@ -158,12 +162,10 @@ def import_clip(clip: MocapClip, name: str, opts: ImportOptions | None = None) -
     rot = noisy_rotations(rot, opts.noise_deg, noise_rng)
     xyz = np.round(xyz, 4)
     ori = None if opts.orientation == "none" else orientation_columns(rot, opts.orientation)
-    labels = clip_labels(name)
-    subject = labels.get("cmu_subject", name)
     meta = {
         "source": Path(clip.source).name,
         "name": name,
-        "subject": f"cmu-{subject}" if "cmu_subject" in labels else subject,
+        "subject": subject,
         **{k: v for k, v in labels.items() if k in ("content", "style", "take", "trial", "label")},
         "arm": opts.arm,
         "placement": placement.kind,

@@ -6,12 +6,12 @@ the hand: it moves with the wrist's flexion). Each sits on the skin at an offset
 its bone's frame (:class:`~streamprim.mocap.truth.Segments`: x, y across the bone, z along
 it), so station 1 turns with humeral rotation and stations 2-3 with pronation. Offsets are
 measured from the bone's proximal joint: station 1 from the shoulder centre, 2 and 3 from
-the elbow, 4 from the wrist along the hand. Drawn per clip from the seed: 1.5-4 cm off the
+the elbow, 4 from the wrist along the hand. Drawn per subject from the seed: 1.5-4 cm off the
 bone axis on any side (``on_axis``: within 0.5 cm), along the bone at 40-60 % of the upper
 arm and of the forearm, 1.5-3 cm before the wrist, 45-60 % along the hand.
 
 **Mounting.** A receiver's orientation is its bone's frame times a mounting rotation (drawn
-uniformly over all rotations per clip, or given): ``R_receiver = R_bone · R_mount``, the
+uniformly over all rotations per subject, or given): ``R_receiver = R_bone · R_mount``, the
 matrix whose columns are the receiver's axes in the transmitter frame. Written as the
 FASTRAK does: ``q0..q3`` (scalar first, q0 >= 0) or ``azimuth, elevation, roll`` with
 ``R = Rz(az)·Ry(el)·Rx(roll)`` (:mod:`fastrak.orientation`).
