@@ -385,6 +385,21 @@ def test_unknown_joints_and_no_arm(tmp_path: Path) -> None:
         == 0
     )
     assert main([*args, "--joints", "upper=PortArm,forearm=Nope,hand=PortHand"]) == 2
+    # without other=, the other arm is found by the usual naming (Right/Left, _R/_L, ...)
+    text = synth_bvh(_angles(200)).replace("Right", "Arm_R").replace("Left", "Arm_L")
+    it = import_clip(
+        parse_bvh(text, source="s.bvh"),
+        "s",
+        ImportOptions(
+            **{
+                **QUIET.__dict__,
+                "joints": {"upper": "Arm_RArm", "forearm": "Arm_RForeArm", "hand": "Arm_RHand"},
+            }
+        ),
+    )
+    assert it.info["joints"]["other"] == "Arm_LArm"
+    assert it.info["joints"]["trunk"] == "Chest"
+    np.testing.assert_allclose(it.truth_angles, _angles(200)[::4][: len(it.truth_t)], atol=1e-5)
     assert main([*args, "--joints", "elbow=PortArm"]) == 2
 
 

@@ -107,6 +107,37 @@ class ArmJoints:
     names: dict[str, str] = field(default_factory=dict)
 
 
+_SIDE_SWAPS = (
+    ("Right", "Left"),
+    ("right", "left"),
+    ("RIGHT", "LEFT"),
+    ("_R", "_L"),
+    ("_r", "_l"),
+    (".R", ".L"),
+    (".r", ".l"),
+    ("R_", "L_"),
+    ("r_", "l_"),
+)
+
+
+def _mirror_joint(clip: MocapClip, name: str) -> int | None:
+    """The other side's joint of ``name`` by the usual naming (Right/Left, _R/_L, ...; CMU's
+    leading r/l), if exactly one such joint exists."""
+    cands: set[int] = set()
+    for a, b in _SIDE_SWAPS:
+        for x, y in ((a, b), (b, a)):
+            if x in name:
+                k = find_joint(clip, name.replace(x, y))
+                if k is not None:
+                    cands.add(k)
+    base = name.rsplit(":", 1)[-1]
+    if base[:1] in ("r", "l") and len(base) > 1:
+        k = find_joint(clip, {"r": "l", "l": "r"}[base[0]] + base[1:])
+        if k is not None:
+            cands.add(k)
+    return cands.pop() if len(cands) == 1 else None
+
+
 def _ancestors(clip: MocapClip, j: int) -> list[int]:
     out = []
     while j >= 0:
@@ -165,6 +196,8 @@ def resolve_arm(
     elif rig != "--joints":
         opp = "left" if side == "right" else "right"
         other = find_joint(clip, dict(RIGS)[rig][opp][0])
+    else:
+        other = _mirror_joint(clip, clip.names[up])
     if "trunk" in given:
         tr = find_joint(clip, given["trunk"])
         if tr is None:
