@@ -14,6 +14,8 @@ from typing import Any
 
 import jsonschema
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from streamprim.errors import MessageError
 from streamprim.messages import (
@@ -201,3 +203,62 @@ def test_tracker_id_error_does_not_echo_a_huge_id() -> None:
 def test_tracker_ids_that_stay_valid() -> None:
     for ok in ("arm1", "lab-1_arm", "a" * TRACKER_ID_MAX, "bras-gauche", "arm.2", "ärm"):
         assert validate_tracker_id(ok) == ok
+
+
+# ------------------------------------------------------------- schema and code in step
+
+
+def test_the_schema_states_the_validators_bounds() -> None:
+    from streamprim import messages as m
+
+    p = SCHEMA["properties"]
+    assert p["seq"]["maximum"] == m.MAX_SEQ
+    assert p["cluster"]["maximum"] == m.MAX_CLUSTER
+    assert p["duration_s"]["maximum"] == m.MAX_DURATION_S
+    assert p["n_samples"] == {**p["n_samples"], "minimum": 2, "maximum": m.MAX_N_SAMPLES}
+    assert p["fs_hz"]["maximum"] == m.MAX_FS_HZ
+    assert p["coefficients"]["maxItems"] == m.MAX_COEFFICIENTS
+    assert p["coefficients"]["items"]["maximum"] == m.MAX_COEFFICIENT
+    assert p["distance"]["maximum"] == p["reconstruction_rms_deg"]["maximum"] == m.MAX_DISTANCE
+    assert p["start_angles"]["items"]["maximum"] == m.MAX_ANGLE_DEG
+    assert p["tracker"]["maxLength"] == TRACKER_ID_MAX
+    assert p["model"]["maxLength"] == m.MAX_MODEL_ID
+    assert p["source"]["maxLength"] == m.MAX_SOURCE
+    for k in ("t_start", "t_end", "published_at", "detected_at"):
+        assert p[k]["maximum"] == -p[k]["minimum"] == m.MAX_TIME_S
+
+
+# --------------------------------------------------------------------- property based
+
+
+_JSON = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=20),
+    lambda inner: (
+        st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=10), inner, max_size=5)
+    ),
+    max_leaves=40,
+)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.binary(max_size=2048))
+def test_any_bytes_are_a_message_error_or_an_object(payload: bytes) -> None:
+    try:
+        obj = parse_payload(payload)
+    except MessageError:
+        return
+    assert isinstance(obj, dict)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.dictionaries(st.sampled_from(sorted(_valid())), _JSON, max_size=8))
+def test_any_mutation_of_a_segment_is_valid_or_a_message_error(changes: dict[str, Any]) -> None:
+    d = {**_valid(), **changes}
+    try:
+        msg = SegmentMessage.from_dict(d)
+    except MessageError:
+        return
+    # what the validator lets through, the schema accepts, and it round-trips
+    out = json.loads(msg.to_json())
+    jsonschema.validate(out, SCHEMA)
+    assert SegmentMessage.from_dict(out) == msg
