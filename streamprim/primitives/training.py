@@ -286,6 +286,12 @@ def _progress(it: Iterable[Any], total: int, desc: str, enabled: bool) -> Iterab
     return bar
 
 
+MIN_RECORDINGS_FOR_WORKERS = 8
+"""Fewer recordings are processed in this process whatever ``n_jobs``: a worker process
+starts by importing streamprim and loading the compiled kernels (about 7 s on a loaded
+2-core machine), more than the IK of a few recordings takes (under a second each)."""
+
+
 def process_recordings(
     inputs: Sequence[TrainingInput],
     settings: OnlineSettings,
@@ -294,14 +300,15 @@ def process_recordings(
     progress: bool = False,
     strict: bool = False,
 ) -> list[ProcessedRecording]:
-    """IK and the causal filter for every recording (joblib processes when ``n_jobs != 1``).
+    """IK and the causal filter for every recording (joblib processes when ``n_jobs != 1``
+    and there are at least :data:`MIN_RECORDINGS_FOR_WORKERS` recordings).
 
     The result is in the order of ``inputs`` and identical for any ``n_jobs``. A recording
     whose IK fails (e.g. a calibration that the first seconds cannot support) is kept with
     its ``error`` set and no samples, and a warning names it; with ``strict`` the first
     failure is raised instead.
     """
-    if n_jobs == 1 or len(inputs) < 4:
+    if n_jobs == 1 or len(inputs) < MIN_RECORDINGS_FOR_WORKERS:
         out = [
             _ik_filter(i, settings) for i in _progress(inputs, len(inputs), "IK + filter", progress)
         ]
