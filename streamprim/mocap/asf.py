@@ -390,12 +390,6 @@ def parse_amc(
     )
 
 
-def end_vector_cm(skeleton: AsfSkeleton, name: str) -> FloatArray:
-    """A bone's own vector (start to end) in its local frame, cm."""
-    b = next(b for b in skeleton.bones if b.name == name)
-    return np.asarray(b.axis.T @ (np.asarray(b.direction) * b.length * skeleton.length_cm))
-
-
 def read_asf(path: str) -> AsfSkeleton:
     return parse_asf(read_text(path, "ASF"), source=str(path))
 

@@ -21,7 +21,7 @@ import math
 import re
 import zlib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -332,10 +332,6 @@ def import_files(
     return items
 
 
-def with_options(opts: ImportOptions, **changes: Any) -> ImportOptions:
-    return replace(opts, **changes)
-
-
 __all__ = [
     "HAND_TO_FOREARM",
     "ORIENTATIONS",
@@ -345,6 +341,5 @@ __all__ = [
     "import_clip",
     "import_files",
     "load_clips",
-    "with_options",
     "write_imported",
 ]
