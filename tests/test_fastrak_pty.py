@@ -218,6 +218,7 @@ def test_asyncio_reads_come_a_whole_measurement_cycle_at_a_time(
             while sum(map(len, reads)) < 240:
                 got = await trk.read(timeout=120.0)
                 assert got, "a read ended with nothing"
+                assert not any(fired for _, fired in timers), "a read waited for its timer"
                 reads.append(got)
         return reads, trk, first, timers
 
