@@ -22,7 +22,7 @@ from streamprim.errors import RecordingError
 
 FloatArray = NDArray[np.float64]
 
-MAX_FILE_BYTES = 256 * 1024 * 1024
+MAX_FILE_BYTES = 128 * 1024 * 1024
 """Largest motion-capture file read (bytes)."""
 
 MAX_JOINTS = 1024
@@ -34,8 +34,8 @@ MAX_DEPTH = 128
 MAX_FRAMES = 2_000_000
 """Most frames a clip may have (over 4.5 h at 120 Hz)."""
 
-MAX_VALUES = 200_000_000
-"""Most channel values (frames x channels) a clip may hold in memory."""
+MAX_VALUES = 50_000_000
+"""Most channel values (frames x channels) a clip may hold in memory (400 MB)."""
 
 MAX_ABS_VALUE = 1.0e7
 """Largest magnitude of any number in a file (offsets, lengths, channel values)."""
