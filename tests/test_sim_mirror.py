@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from test_sim_support import small_model, strokes
 
-from streamprim.errors import ModelError
 from streamprim.messages import SegmentMessage
 from streamprim.primitives.classify import classify_angles
 from streamprim.primitives.model import PrimitiveModel
@@ -88,14 +87,27 @@ def test_duplicates_are_dropped_and_a_missing_seq_is_given_up(
     assert player.counters.skipped == 1
 
 
-def test_a_segment_of_another_model_is_a_clear_error(
-    model: PrimitiveModel, messages: list[SegmentMessage]
+def test_a_segment_of_another_model_is_logged_counted_and_skipped(
+    model: PrimitiveModel, messages: list[SegmentMessage], caplog: pytest.LogCaptureFixture
 ) -> None:
+    """Its coefficients would make a wrong movement; it is not played, and the mirror goes
+    on (docs/troubleshooting.md): the next segment of the right model plays."""
     player = MirrorPlayer(model)
     other = replace(messages[0], model="sp-0123456789ab")
-    with pytest.raises(ModelError, match=r"sp-0123456789ab.*" + model.model_id):
-        player.receive(other, 0.0)
+    short = replace(messages[0], seq=5, coefficients=messages[0].coefficients[:3])
+    long = replace(messages[0], seq=6, t_end=messages[0].t_start + 120.0)
+    with caplog.at_level("WARNING", logger="streamprim.sim.mirror"):
+        for bad in (other, short, long):
+            player.receive(bad, 0.0)
     assert player.played == []
+    assert player.counters.rejected == 3
+    text = caplog.text
+    assert "sp-0123456789ab" in text
+    assert model.model_id in text
+    assert "3 coefficients" in text
+    assert "longer than the mirror plays (60 s)" in text
+    player.receive(messages[0], 0.1)
+    assert [p.seq for p in player.played] == [0]
 
 
 def test_only_one_tracker_is_mirrored(
