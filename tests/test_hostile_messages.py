@@ -262,3 +262,19 @@ def test_any_mutation_of_a_segment_is_valid_or_a_message_error(changes: dict[str
     out = json.loads(msg.to_json())
     jsonschema.validate(out, SCHEMA)
     assert SegmentMessage.from_dict(out) == msg
+
+
+def test_a_damaged_spool_line_is_skipped_not_fatal(tmp_path: Path) -> None:
+    """A spool line torn by a crash, or garbage of any size, is skipped; the rest delivered."""
+    from streamprim.publish.spool import Spool
+
+    good = [SegmentMessage.from_dict({**_valid(), "seq": i}) for i in range(2)]
+    lines = [
+        good[0].to_json().encode(),
+        b"[" * 100_000,
+        b'{"schema": "streamprim.segment/1", "pad": "' + b"x" * (MAX_PAYLOAD_BYTES + 10) + b'"}',
+        good[1].to_json().encode(),
+    ]
+    (tmp_path / "arm1.spool.jsonl").write_bytes(b"\n".join(lines) + b"\n")
+    got = Spool(tmp_path, "arm1").read(100)
+    assert [m.seq for _, m in got] == [0, 1]

@@ -12,14 +12,13 @@ Both live in a state directory (``spool_dir``), one set of files per tracker:
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 from collections.abc import Iterable
 from pathlib import Path
 
 from streamprim.errors import ConfigError, MessageError
-from streamprim.messages import SegmentMessage, validate_tracker_id
+from streamprim.messages import MAX_PAYLOAD_BYTES, SegmentMessage, validate_tracker_id
 
 log = logging.getLogger(__name__)
 
@@ -124,15 +123,16 @@ class Spool:
         with self.path.open("rb") as fh:
             fh.seek(pos)
             while len(out) < limit:
-                line = fh.readline()
+                # bounded: a damaged spool's endless line is read (and skipped) in parts
+                line = fh.readline(MAX_PAYLOAD_BYTES + 1)
                 if not line:
                     break
                 pos += len(line)
                 if not line.strip():
                     continue
                 try:
-                    out.append((pos, SegmentMessage.from_dict(json.loads(line))))
-                except (ValueError, MessageError) as exc:
+                    out.append((pos, SegmentMessage.from_json(line)))
+                except MessageError as exc:
                     log.warning(
                         "%s: skipping unreadable spooled line at byte %d: %s",
                         self.path,
