@@ -290,3 +290,16 @@ def test_render_without_the_plot_extra_names_the_extra(
     line = one_error_line(res.stderr, "simulate")
     assert "pip install 'streamprim[plot]'" in line
     assert not (tmp_path / target).exists()
+
+
+def test_a_strangers_status_counters_are_not_echoed() -> None:
+    from streamprim.publish.subscriber import StatusEvent
+    from streamprim.publish.topics import Topic
+    from streamprim.service.listen import _status_line
+
+    ev = StatusEvent(
+        Topic("arm1", "status"),
+        {"state": "online", "frames": "x" * 100_000, "segments": 3, "queue_depth": [1] * 99},
+        retained=True,
+    )
+    assert _status_line(ev) == "# arm1 online (segments=3)"

@@ -162,7 +162,11 @@ async def _check(
         return 1
     for t in names:
         s = statuses[t]
-        counters = ", ".join(f"{k} {s[k]}" for k in ("frames", "segments", "queue_depth") if k in s)
+        counters = ", ".join(
+            f"{k} {s[k]}"
+            for k in ("frames", "segments", "queue_depth")
+            if isinstance(s.get(k), int) and not isinstance(s.get(k), bool)
+        )
         print(f"{t}: online" + (f" ({counters})" if counters else ""))
     return 0
 

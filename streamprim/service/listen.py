@@ -18,10 +18,16 @@ from streamprim.service.listeners import TABLE_HEADER, format_row
 log = logging.getLogger(__name__)
 
 
+def _is_count(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 10**18
+
+
 def _status_line(ev: StatusEvent) -> str:
     s = ev.status
     counters = ", ".join(
-        f"{k}={s[k]}" for k in ("frames", "segments", "serial_faults", "queue_depth") if k in s
+        f"{k}={s[k]}"
+        for k in ("frames", "segments", "serial_faults", "queue_depth")
+        if _is_count(s.get(k))  # a status from a stranger may hold anything
     )
     return f"# {ev.topic.tracker} {ev.state}" + (f" ({counters})" if counters else "")
 
