@@ -189,10 +189,35 @@ def test_a_few_damaged_station_digits_do_not_drop_the_real_station(real_capture:
     # a flipped digit in one of the capture's own damaged records makes no phantom
     assert 295 <= dec.phantom_records <= 300
     assert len(rec) == len(clean_rec) - dec.phantom_records
+    # the decoder, given the real station, counts each as a damaged station digit
+    assert dec.stats.rejected["station"] == dec.phantom_records
     assert left["incomplete_frames"] == 0
     # every row written is one the clean capture has, unchanged
     clean_rows = {tuple(r) for r in clean_rec.xyz.tolist()}
     assert all(tuple(r) in clean_rows for r in rec.xyz.tolist())
+
+
+def test_a_record_of_an_unconfigured_station_is_counted_as_a_damaged_digit() -> None:
+    # live, the decoder knows the stations: a phantom is skipped whole and counted (the
+    # live source counts the decoder's rejections as faults)
+    phantom = GOOD_Q[:1] + b"3" + GOOD_Q[2:]
+    data = GOOD_Q + phantom + GOOD_Q
+    recs, stats = decode_bytes(data, REAL_LIST, units=Units.CM, stations=(1,))
+    assert [r.raw for r in recs] == [GOOD_Q, GOOD_Q]
+    assert stats.rejected["station"] == 1
+    assert stats.rejected_total == 1
+    dec = Decoder(REAL_LIST, units=Units.CM, stations=(1,))
+    one_by_one = [r for b in data for r in dec.feed(bytes([b]))] + dec.flush()
+    assert [r.raw for r in one_by_one] == [GOOD_Q, GOOD_Q]
+    assert dec.stats == stats
+
+
+def test_phantom_headers_everywhere_are_checked_in_bulk(monkeypatch: pytest.MonkeyPatch) -> None:
+    counter = _CheckCounter(monkeypatch)
+    recs, stats = decode_bytes(b"02 " * 20_000, REAL_LIST, units=Units.CM, stations=(1,))
+    assert recs == []
+    assert stats.rejected["station"] == 0  # headers, not records
+    assert counter.calls < 40
 
 
 def test_a_second_real_station_is_kept_however_few_its_phantoms() -> None:

@@ -151,7 +151,15 @@ MAX_REPLY = 256
 
 FAIL_IMPLAUSIBLE = -1
 
-REASONS = ("truncated", "malformed", "terminator", "implausible", "unconfirmed", "incomplete")
+REASONS = (
+    "truncated",
+    "malformed",
+    "terminator",
+    "implausible",
+    "unconfirmed",
+    "incomplete",
+    "station",
+)
 """Why a candidate record was rejected (keys of :attr:`DecoderStats.rejected`):
 
 * ``truncated``: another record's header starts inside it (bytes were lost);
@@ -161,7 +169,9 @@ REASONS = ("truncated", "malformed", "terminator", "implausible", "unconfirmed",
   position beyond :data:`POSITION_LIMIT`, an angle beyond its range, a quaternion whose
   norm is not 1 to the field's precision);
 * ``unconfirmed``: a binary candidate after discarded bytes not followed by a header;
-* ``incomplete``: the stream ended (``flush``) in the middle of it.
+* ``incomplete``: the stream ended (``flush``) in the middle of it;
+* ``station``: (ASCII) a well-formed record naming a station that is not configured: a
+  damaged station digit (the record is skipped whole, its values unused).
 """
 
 
@@ -874,6 +884,14 @@ class Decoder:
         # every station's layout parses record by record: short feeds take that path
         self._short = all(lay.scalar is not None for lay in self._layouts.values())
         self._short_max = _SHORT_READ_RECORDS * max(lay.length for lay in self._layouts.values())
+        # ASCII, one format: a record naming a station that is not configured is checked
+        # against that format, to count damaged station digits (in binary any float can
+        # hold such a header)
+        self._phantoms: dict[int, _Layout] = {}
+        others = [s for s in STATIONS if s not in self.formats]
+        if self.format is Format.ASCII and self._uniform and others:
+            ph = _Layout(others, next(iter(self.formats.values())))
+            self._phantoms = {0x30 + s: ph for s in others}
 
     @property
     def pending(self) -> int:
@@ -1022,7 +1040,8 @@ class Decoder:
         stats = self.stats
         pos = 0
         discarded = 0
-        checked = _Candidates(layouts, n)
+        phantoms = self._phantoms
+        checked = _Candidates({**layouts, **phantoms}, n)
         while pos < n:
             b = data[pos]
             if b == _ZERO:
@@ -1035,6 +1054,18 @@ class Decoder:
                     break
                 lay = layouts.get(data[pos + 1])
                 if lay is None or not status_ok[data[pos + 2]]:
+                    ph = phantoms.get(data[pos + 1]) if status_ok[data[pos + 2]] else None
+                    if ph is not None:
+                        # another station's digit: a whole well-formed record of it is a
+                        # damaged station digit, counted and skipped (waited for as any)
+                        if pos + ph.length > n and not final:
+                            break
+                        if pos + ph.length <= n and checked.at(arr, pos)[0] == ph.length:
+                            stats.rejected["station"] += 1
+                            discarded += ph.length
+                            pos += ph.length
+                            self._lose()
+                            continue
                     discarded += 1
                     pos += 1
                     self._lose()
