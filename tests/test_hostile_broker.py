@@ -62,6 +62,7 @@ def tls_broker(tmp_path: Path) -> Mosquitto:
     return broker
 
 
+@pytest.mark.slow
 def test_health_and_listen_with_a_tls_client_certificate(
     tls_broker: Mosquitto, tmp_path: Path
 ) -> None:
@@ -157,6 +158,7 @@ def test_replay_gives_up_after_its_attempts(recording: Path) -> None:
     assert time.monotonic() - t0 < 60
 
 
+@pytest.mark.slow
 def test_replay_waits_for_a_broker_that_starts_late(recording: Path, tmp_path: Path) -> None:
     """What gave up with the fixed 3 s (as under load): the broker answers 3.5 s after the
     replay's first attempt failed; with an 8 s connect timeout the replay waits for it."""

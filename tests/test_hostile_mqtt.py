@@ -83,12 +83,21 @@ def read_until(proc: subprocess.Popen[str], marker: str) -> str:
 
 
 def finish(proc: subprocess.Popen[str], timeout: float = 60) -> tuple[str, str]:
+    """Wait for the process to end, then read the rest of its output.
+
+    Through the same text streams :func:`read_until` read from (``communicate`` would read
+    the pipes underneath and lose what those streams had buffered already). The outputs
+    are a few kB, far below a pipe's capacity, so waiting first cannot deadlock.
+    """
     try:
-        return proc.communicate(timeout=timeout)
+        proc.wait(timeout=timeout)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+    assert proc.stdout is not None
+    assert proc.stderr is not None
+    return proc.stdout.read(), proc.stderr.read()
 
 
 def test_listen_survives_retained_nested_payloads(mosquitto: Mosquitto) -> None:
