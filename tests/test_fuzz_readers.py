@@ -177,14 +177,11 @@ def test_fuzz_config_files(seed: int) -> None:
         _holds("config", raw)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=UnicodeDecodeError,
-    reason="service.config.load_file reads a file that is not UTF-8 without catching "
-    "UnicodeDecodeError (a traceback, not a ConfigError); reported to its owner",
-)
 def test_config_file_that_is_not_utf8_is_a_config_error() -> None:
-    fz.config_run(b'model = "default"\n# \xff\xfe\n')
+    from streamprim.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="not UTF-8 text"):
+        fz.config_run(b'model = "default"\n# \xff\xfe\n')
 
 
 @FUZZ

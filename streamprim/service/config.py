@@ -288,6 +288,8 @@ KEYS: tuple[Key, ...] = (
     ),
 )
 KEYS_BY_DOTTED = {k.dotted: k for k in KEYS}
+MAX_CONFIG_BYTES = 1 << 20
+"""Largest config file read (a real one is a few hundred bytes)."""
 TRACKER_KEYS = ("id", "port", "baud", "stations", "calibration", "model")
 
 
@@ -379,9 +381,21 @@ def _convert(key: Key, value: Any, where: str) -> Any:
 def load_file(path: Path) -> dict[str, Any]:
     """Read and check a TOML config file: unknown sections and keys are errors."""
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        with path.open("rb") as fh:
+            raw = fh.read(MAX_CONFIG_BYTES + 1)
     except OSError as exc:
         raise ConfigError(f"config file {path}: cannot read: {exc.strerror or exc}") from exc
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"config file {path}: larger than {MAX_CONFIG_BYTES} bytes")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        bad = raw[exc.start : exc.start + 1]
+        raise ConfigError(
+            f"config file {path}: not UTF-8 text (byte {exc.start}: {bad!r})"
+        ) from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {path}: not valid TOML: {exc}") from exc
     sections = {k.section for k in KEYS if k.section not in ("", "tracker")}
