@@ -278,3 +278,24 @@ def test_a_damaged_spool_line_is_skipped_not_fatal(tmp_path: Path) -> None:
     (tmp_path / "arm1.spool.jsonl").write_bytes(b"\n".join(lines) + b"\n")
     got = Spool(tmp_path, "arm1").read(100)
     assert [m.seq for _, m in got] == [0, 1]
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("[serial]\nbaud = inf\n", "serial.baud: expected an integer, got inf"),
+        ("[serial]\nbaud = nan\n", "serial.baud: expected an integer"),
+        ("[broker]\nkeepalive_s = 1e400\n", "broker.keepalive_s: expected an integer"),
+        ("[publish]\nqueue_size = -inf\n", "publish.queue_size: expected an integer"),
+    ],
+)
+def test_config_numbers_that_overflow_are_config_errors(
+    text: str, needle: str, tmp_path: Path
+) -> None:
+    from streamprim.errors import ConfigError
+    from streamprim.service.config import resolve
+
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=needle.replace("[", r"\[")):
+        resolve({}, {}, path)

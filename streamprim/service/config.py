@@ -360,7 +360,7 @@ def _convert(key: Key, value: Any, where: str) -> Any:
             raise bad("an integer")
         try:
             out = int(value)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise bad("an integer") from None
         if isinstance(value, float) and value != out:
             raise bad("an integer")
@@ -370,7 +370,7 @@ def _convert(key: Key, value: Any, where: str) -> Any:
             raise bad("a number")
         try:
             f = float(value)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise bad("a number") from None
         if not math.isfinite(f):
             raise bad("a finite number")
