@@ -287,9 +287,10 @@ def test_a_damaged_spool_line_is_skipped_not_fatal(tmp_path: Path) -> None:
         ("[serial]\nbaud = nan\n", "serial.baud: expected an integer"),
         ("[broker]\nkeepalive_s = 1e400\n", "broker.keepalive_s: expected an integer"),
         ("[publish]\nqueue_size = -inf\n", "publish.queue_size: expected an integer"),
+        ("model = " + "[" * 50_000 + "\n", "nested too deeply"),
     ],
 )
-def test_config_numbers_that_overflow_are_config_errors(
+def test_config_files_that_overflow_are_config_errors(
     text: str, needle: str, tmp_path: Path
 ) -> None:
     from streamprim.errors import ConfigError

@@ -398,6 +398,8 @@ def load_file(path: Path) -> dict[str, Any]:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {path}: not valid TOML: {exc}") from exc
+    except RecursionError:  # tomllib is pure Python: arrays nested thousands deep
+        raise ConfigError(f"config file {path}: nested too deeply to be a config") from None
     sections = {k.section for k in KEYS if k.section not in ("", "tracker")}
     for name, value in data.items():
         if name == "tracker":
