@@ -303,3 +303,14 @@ def test_a_strangers_status_counters_are_not_echoed() -> None:
         retained=True,
     )
     assert _status_line(ev) == "# arm1 online (segments=3)"
+
+
+def test_a_password_file_that_is_not_text(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pw = tmp_path / "pw"
+    pw.write_bytes(b"S3CRET\xff\xfe\n")
+    assert main(["-q", "listen", "--password-file", str(pw), "--seconds", "1"]) == 1
+    err = capsys.readouterr().err
+    assert f"broker.password_file {pw}: not UTF-8 text" in one_error_line(err, "listen")
+    assert "S3CRET" not in err

@@ -476,6 +476,8 @@ def resolve(
             raise ConfigError(
                 f"broker.password_file {pw_file}: cannot read: {exc.strerror or exc}"
             ) from exc
+        except UnicodeDecodeError:  # its content is never shown
+            raise ConfigError(f"broker.password_file {pw_file}: not UTF-8 text") from None
         password = lines[0] if lines else ""
     _check_broker_numbers(values, origin)
     try:
