@@ -161,20 +161,10 @@ def test_fuzz_segment_message_fields(key: str, value: Any) -> None:
     _holds("message", json.dumps(d).encode())
 
 
-def _utf8(raw: bytes) -> bool:
-    try:
-        raw.decode("utf-8")
-    except UnicodeDecodeError:
-        return False
-    return True
-
-
 @FUZZ
 @given(seed=SEEDS)
 def test_fuzz_config_files(seed: int) -> None:
-    raw = fz.targets()["config"].make(np.random.default_rng(seed))
-    if _utf8(raw):  # the non-UTF-8 case is the known failure below
-        _holds("config", raw)
+    _holds("config", fz.targets()["config"].make(np.random.default_rng(seed)))
 
 
 def test_config_file_that_is_not_utf8_is_a_config_error() -> None:

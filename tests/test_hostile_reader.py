@@ -106,6 +106,23 @@ def test_records_each_followed_by_a_false_header_are_not_checked_one_call_each(
     assert counter.calls < 40  # a bulk check after every record made 2,000
 
 
+def test_garbage_that_makes_a_reply_header_never_swallows_the_record_after_it() -> None:
+    # '2 Q' + an ASCII record + CR LF has the shape of a numeric read-back reply: the
+    # record must come out, the reply must not
+    rec2 = encode_record(1, (71.48, -93.28, 45.93, -116.12, 64.65, 14.84), ASCII_E)
+    rec1 = encode_record(1, (27.39, -46.04, -91.81, -173.08, 55.76, 147.77), ASCII_E)
+    for junk in (b"2 Q", b"2 V", b"2 X", b"21A"):
+        dec = Decoder("2,4,1", units=Units.CM, stations=(1,))
+        recs = dec.feed(rec1 + junk + rec2) + dec.flush()
+        assert [r.raw for r in recs] == [rec1, rec2], junk
+        assert dec.take_replies() == []
+    # a real reply is still one
+    dec = Decoder("2,4,1", units=Units.CM, stations=(1,))
+    recs = dec.feed(rec1 + b"2 V 1.50, 2.00\r\n" + rec2) + dec.flush()
+    assert len(recs) == 2
+    assert [r.body for r in dec.take_replies()] == [" 1.50, 2.00"]
+
+
 def test_resync_work_does_not_depend_on_how_the_junk_is_fed(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

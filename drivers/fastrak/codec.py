@@ -1042,6 +1042,7 @@ class Decoder:
         discarded = 0
         phantoms = self._phantoms
         checked = _Candidates({**layouts, **phantoms}, n)
+        next0 = next2 = -1  # where the next '0' and '2' after the scan position are
         while pos < n:
             b = data[pos]
             if b == _ZERO:
@@ -1127,14 +1128,18 @@ class Decoder:
                     pos = r
                     self._anchored = True
                     continue
-            # not a possible record start: skip to the next '0' (or '2'); the '2' is looked
-            # for only up to that '0', so that the skip stays linear in the bytes skipped
-            nz = data.find(b"0", pos + 1)
+            # not a possible record start: skip to the next '0' (or '2'). Where each is
+            # found is kept until the scan passes it, so that junk without any '0' (or
+            # '2') is not searched to its end again at every byte: the skips stay linear
+            if next0 <= pos:
+                next0 = data.find(b"0", pos + 1)
+                next0 = n if next0 < 0 else next0
+            nxt = next0
             if self.replies_enabled:
-                n2 = data.find(b"2", pos + 1, n if nz < 0 else nz)
-                if n2 >= 0:
-                    nz = n2
-            nxt = n if nz < 0 else nz
+                if next2 <= pos:
+                    next2 = data.find(b"2", pos + 1)
+                    next2 = n if next2 < 0 else next2
+                nxt = min(nxt, next2)
             discarded += nxt - pos
             pos = nxt
             self._lose()
@@ -1311,6 +1316,8 @@ class Decoder:
                     return 0 if final else None
                 if data[i + 1] != _LF or not _reply_complete(kind, data, pos + 3, i):
                     return 0
+                if self._record_inside(data, pos + 3, i + 2):
+                    return 0  # garbage before a data record, not a reply: keep the record
                 return self._take_reply(data, pos, i + 2, st, kind)
             if i >= limit or not _PRINTABLE[b]:
                 return 0
@@ -1324,6 +1331,26 @@ class Decoder:
                 return 0
             i += 1
         return 0 if final else None
+
+    def _record_inside(self, data: bytes, a: int, end: int) -> bool:
+        """Whether a whole valid data record lies in ``data[a:end]`` (a reply's body and
+        terminator): a numeric reply body can hold every byte of an ASCII record, so
+        ``2 Q`` garbage before one would otherwise swallow it as a reply."""
+        p = data.find(b"0", a, end)
+        while p >= 0:
+            lay = self._layouts.get(data[p + 1]) if p + 2 < end else None
+            if lay is not None and _STATUS_OK[data[p + 2]] and p + lay.length <= end:
+                q = p + lay.length
+                if lay.scalar is not None:
+                    m = lay.scalar.fullmatch(data, p, q)
+                    if m is not None and lay.plausible(tuple(map(float, m.groups()))):
+                        return True
+                else:
+                    rec = np.frombuffer(data, np.uint8, lay.length, p)[None, :]
+                    if int(lay.check(rec)[0][0]) == lay.length:
+                        return True
+            p = data.find(b"0", p + 1, end)
+        return False
 
     def _take_reply(self, data: bytes, pos: int, end: int, st: int, kind: int) -> int:
         raw = data[pos:end]
