@@ -144,3 +144,17 @@ def test_joining_midway_starts_with_the_lowest_seq_heard(
     assert player.played == []
     player.advance(0.6)
     assert [p.seq for p in player.played] == [3, 4]
+
+
+def test_a_seq_far_ahead_cannot_hijack_the_stream(
+    model: PrimitiveModel, messages: list[SegmentMessage]
+) -> None:
+    """A valid message with seq 2**53 - 1 would make every later real segment look like a
+    copy of one played already; it is rejected, and the stream goes on."""
+    player = MirrorPlayer(model)
+    player.receive(messages[0], 0.0)
+    assert [p.seq for p in player.played] == [0]
+    player.receive(replace(messages[1], seq=2**53 - 1), 0.1)
+    assert player.counters.rejected == 1
+    player.receive(messages[1], 0.2)
+    assert [p.seq for p in player.played] == [0, 1]

@@ -99,7 +99,8 @@ class MirrorPlayer:
     ``"coefficients"`` or the ``"centroid"``. ``blend_s``: see
     :class:`~streamprim.sim.trajectory.DesiredTimeline`. ``max_segment_s``: longer
     segments are rejected (a movement primitive lasts seconds; a hostile message must not
-    hold the arm for hours).
+    hold the arm for hours). ``max_seq_jump``: once playing, a ``seq`` further ahead of
+    the next expected one than this is rejected (a day of segments; more were never lost).
     """
 
     def __init__(
@@ -115,9 +116,11 @@ class MirrorPlayer:
         max_gap_s: float = 2.0,
         start_time: float = 0.0,
         max_segment_s: float = 60.0,
+        max_seq_jump: int = 100_000,
     ) -> None:
         self.model = model
         self.max_segment_s = float(max_segment_s)
+        self.max_seq_jump = int(max_seq_jump)
         self._reject_log = RateLimitedLog(log)
         self.model_id = model.model_id
         self.sim = simulator if simulator is not None else ArmSimulator(servo=servo)
@@ -162,6 +165,19 @@ class MirrorPlayer:
         if why is not None:
             self.counters.rejected += 1
             self._reject_log("skipped segment seq %d of tracker %r: %s", msg.seq, msg.tracker, why)
+            return
+        if self._next_seq is not None and msg.seq > self._next_seq + self.max_seq_jump:
+            # one message with seq 2**53 would otherwise make every real segment after it
+            # look like a copy of one already played
+            self.counters.rejected += 1
+            self._reject_log(
+                "skipped segment seq %d of tracker %r: more than %d ahead of the next "
+                "expected (%d), not a plausible gap",
+                msg.seq,
+                msg.tracker,
+                self.max_seq_jump,
+                self._next_seq,
+            )
             return
         done = self._next_seq is not None and msg.seq < self._next_seq
         if done or msg.seq in self._pending:
