@@ -300,3 +300,25 @@ def test_config_files_that_overflow_are_config_errors(
     path.write_text(text)
     with pytest.raises(ConfigError, match=needle.replace("[", r"\[")):
         resolve({}, {}, path)
+
+
+def test_the_subscribers_memory_of_seen_segments_is_bounded() -> None:
+    """A stranger publishing segments of a million tracker ids and seqs."""
+    from streamprim.publish.broker import BrokerSettings
+    from streamprim.publish.subscriber import DEDUP_PER_TRACKER, DEDUP_TRACKERS, Subscriber
+
+    sub = Subscriber(BrokerSettings())
+    base = _valid()
+    for i in range(3 * DEDUP_TRACKERS):
+        tid = f"t{i}"
+        payload = json.dumps({**base, "tracker": tid, "seq": i}).encode()
+        assert sub.decode(f"streamprim/{tid}/segment", payload, False) is not None
+    for seq in range(2 * DEDUP_PER_TRACKER):
+        payload = json.dumps({**base, "seq": seq}).encode()
+        sub.decode("streamprim/arm1/segment", payload, False)
+    assert len(sub._seen) <= DEDUP_TRACKERS
+    assert all(len(s) <= DEDUP_PER_TRACKER for s in sub._seen.values())
+    # a recent copy is still recognised
+    again = json.dumps({**base, "seq": 2 * DEDUP_PER_TRACKER - 1}).encode()
+    assert sub.decode("streamprim/arm1/segment", again, False) is None
+    assert sub.duplicates == 1

@@ -33,6 +33,9 @@ from streamprim.publish.topics import Kind, Topic, TopicFilter
 
 log = logging.getLogger(__name__)
 
+DEDUP_PER_TRACKER = 4096
+DEDUP_TRACKERS = 256
+
 
 @dataclass(frozen=True)
 class SegmentEvent:
@@ -112,7 +115,10 @@ class Subscriber:
         self._malformed_log = RateLimitedLog(log)
         self.duplicates = 0
         self.received = 0
-        self._seen: dict[str, OrderedDict[int, tuple[float, float]]] = {}
+        # per tracker, the last DEDUP_PER_TRACKER segments seen; at most DEDUP_TRACKERS
+        # trackers (least recently heard from forgotten first): memory stays bounded
+        # whatever ids and seqs a stranger publishes
+        self._seen: OrderedDict[str, OrderedDict[int, tuple[float, float]]] = OrderedDict()
         self._subscribed = asyncio.Event()
 
     @property
@@ -121,13 +127,19 @@ class Subscriber:
         return self._subscribed
 
     def _is_duplicate(self, msg: SegmentMessage) -> bool:
-        seen = self._seen.setdefault(msg.tracker, OrderedDict())
+        seen = self._seen.get(msg.tracker)
+        if seen is None:
+            seen = self._seen[msg.tracker] = OrderedDict()
+            while len(self._seen) > DEDUP_TRACKERS:
+                self._seen.popitem(last=False)
+        else:
+            self._seen.move_to_end(msg.tracker)
         key = (msg.t_start, msg.t_end)
         if seen.get(msg.seq) == key:
             return True
         seen[msg.seq] = key
         seen.move_to_end(msg.seq)
-        while len(seen) > 4096:
+        while len(seen) > DEDUP_PER_TRACKER:
             seen.popitem(last=False)
         return False
 
