@@ -7,6 +7,7 @@ import contextlib
 import json
 import logging
 import sys
+from collections import OrderedDict
 from typing import IO
 
 from streamprim.messages import validate_tracker_id
@@ -52,7 +53,9 @@ async def listen(
         broker, tracker=tracker, kinds=("segment", "status"), client_id=client_id, share=share
     )
     stop = asyncio.Event()
-    state: dict[str, str] = {}
+    # each tracker's last state shown, for at most 4096 trackers (whatever ids a stranger
+    # publishes statuses under, the memory stays bounded)
+    state: OrderedDict[str, str] = OrderedDict()
     n = 0
     header = False
 
@@ -74,6 +77,9 @@ async def listen(
             elif isinstance(ev, StatusEvent) and show_status:
                 if state.get(ev.topic.tracker) != ev.state:
                     state[ev.topic.tracker] = ev.state
+                    state.move_to_end(ev.topic.tracker)
+                    if len(state) > 4096:
+                        state.popitem(last=False)
                     if json_lines:
                         out.write(json.dumps(ev.status) + "\n")
                     else:
