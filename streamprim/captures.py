@@ -28,12 +28,15 @@ def read_capture(
     dump). A capture the driver cannot read is a :class:`~streamprim.errors.RecordingError`.
     """
     from fastrak.capture import decode_capture
-    from fastrak.errors import FastrakError
+    from fastrak.errors import CaptureError, FastrakError
 
     from streamprim.errors import RecordingError
 
     try:
         dec = decode_capture(path, **settings)
+    except CaptureError as exc:  # it names the file already: say it once
+        where = "" if exc.offset is None else f"byte {exc.offset}: "
+        raise RecordingError(where + exc.reason, path=path) from exc
     except FastrakError as exc:
         raise RecordingError(str(exc), path=path) from exc
     rec, left = decoded_to_recording(dec, keep_flagged=keep_flagged, source=str(path))

@@ -59,8 +59,9 @@ def test_capture_header_too_long_is_a_clear_error() -> None:
 def test_capture_header_errors_become_recording_errors_naming_the_file(tmp_path: Path) -> None:
     p = tmp_path / "bad.raw"
     p.write_bytes(_capture(json.dumps({"baud": 0}).encode()))
-    with pytest.raises(RecordingError, match=r"bad\.raw.*baud"):
+    with pytest.raises(RecordingError, match=r"bad\.raw.*baud") as exc:
         read_capture(p)
+    assert str(exc.value).count("bad.raw") == 1  # named once
 
 
 # -------------------------------------------------------------------------------------

@@ -56,6 +56,7 @@ class CaptureError(FastrakError):
     def __init__(self, message: str, *, path: str | None = None, offset: int | None = None):
         self.path = path
         self.offset = offset
+        self.reason = message
         where = ", ".join(
             p for p in (path, None if offset is None else f"byte {offset}") if p is not None
         )
