@@ -66,43 +66,39 @@ MAX_PAYLOAD_BYTES = 256 * 1024
 MAX_DEPTH = 16
 """Deepest nesting of arrays and objects parsed (streamprim's own messages use 3)."""
 
-_SPECIAL = re.compile(rb'[\[\]{}"\\]')
+_STRINGS = re.compile(rb'"[^"]*"')
+_NOT_BRACKETS = re.compile(rb"[^\[\]{}]+")
 
 
 def _depth_exceeds(raw: bytes, max_depth: int) -> bool:
     """Whether the JSON text nests arrays/objects deeper than ``max_depth``.
 
-    Brackets inside strings do not count. Linear in the text, and stops at the first level
-    too deep; texts with fewer brackets than ``max_depth`` are not scanned at all.
+    Brackets inside strings do not count. Linear in the text (escapes, then strings, then
+    everything but brackets removed by single passes; the depth is the running sum of the
+    brackets left); a text with no more brackets than ``max_depth`` is not scanned at all.
+    For a text that is not JSON the answer is an upper bound of how deep a parser could
+    get into it before it finds the error.
     """
     if raw.count(b"[") + raw.count(b"{") <= max_depth:
         return False
-    depth = 0
-    in_string = False
-    skip = -1  # position of a byte escaped by a backslash
-    for m in _SPECIAL.finditer(raw):
-        pos = m.start()
-        if pos == skip:
-            continue
-        c = raw[pos]
-        if in_string:
-            if c == 0x5C:  # backslash: the next byte is escaped
-                skip = pos + 1
-            elif c == 0x22:
-                in_string = False
-        elif c == 0x22:
-            in_string = True
-        elif c in (0x5B, 0x7B):
-            depth += 1
-            if depth > max_depth:
-                return True
-        elif c in (0x5D, 0x7D):
-            depth -= 1
-    return False
+    # inside a string, JSON reads escapes left to right: "\\" first, then '\"'
+    s = raw.replace(b"\\\\", b"").replace(b'\\"', b"")
+    s = _NOT_BRACKETS.sub(b"", _STRINGS.sub(b"", s))
+    if s.count(b"[") + s.count(b"{") <= max_depth:
+        return False
+    import numpy as np
+
+    a = np.frombuffer(s, dtype=np.uint8)
+    step = np.where((a == 0x5B) | (a == 0x7B), 1, -1)
+    return int(np.cumsum(step).max()) > max_depth
 
 
 def _refuse_constant(name: str) -> Any:
     raise ValueError(f"{name} is not a JSON number")
+
+
+# one decoder for every call: json.loads with any option builds a new one each time
+_DECODER = json.JSONDecoder(parse_constant=_refuse_constant)
 
 
 def parse_json(
@@ -122,7 +118,7 @@ def parse_json(
     if _depth_exceeds(raw, max_depth):
         raise MessageError(f"{what} is nested deeper than {max_depth} levels: not parsed")
     try:
-        return json.loads(raw, parse_constant=_refuse_constant)
+        return _DECODER.decode(raw.decode(json.detect_encoding(raw), "surrogatepass"))
     except (ValueError, UnicodeDecodeError, RecursionError) as exc:
         raise MessageError(f"{what} is not valid JSON: {_short(str(exc), 120)}") from None
 

@@ -322,3 +322,39 @@ def test_the_subscribers_memory_of_seen_segments_is_bounded() -> None:
     again = json.dumps({**base, "seq": 2 * DEDUP_PER_TRACKER - 1}).encode()
     assert sub.decode("streamprim/arm1/segment", again, False) is None
     assert sub.duplicates == 1
+
+
+def _true_depth(obj: Any) -> int:
+    if isinstance(obj, list):
+        return 1 + max((_true_depth(x) for x in obj), default=0)
+    if isinstance(obj, dict):
+        return 1 + max((_true_depth(x) for x in obj.values()), default=0)
+    return 0
+
+
+_TRICKY_TEXT = st.text(alphabet='[]{}"\\ax\n', max_size=12)
+_NESTED = st.recursive(
+    st.none() | st.integers() | _TRICKY_TEXT,
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(_TRICKY_TEXT, inner, max_size=3),
+    max_leaves=60,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(_NESTED, st.integers(min_value=0, max_value=8))
+def test_the_depth_check_counts_nesting_not_brackets_in_strings(obj: Any, limit: int) -> None:
+    from streamprim.messages import _depth_exceeds
+
+    for text in (json.dumps(obj), json.dumps(obj, ensure_ascii=False, indent=1)):
+        assert _depth_exceeds(text.encode(), limit) == (_true_depth(obj) > limit)
+
+
+def test_escaped_quotes_and_backslashes_do_not_hide_depth() -> None:
+    from streamprim.messages import _depth_exceeds
+
+    deep = '["\\\\", ' * 17 + "1" + "]" * 17  # each level opens after a string ending in \\
+    assert json.loads(deep)
+    assert _depth_exceeds(deep.encode(), 16)
+    shallow = json.dumps({"s": '\\"[[[[' * 5000})
+    assert not _depth_exceeds(shallow.encode(), 16)
+    assert parse_payload(shallow)["s"].startswith('\\"[[[[')
