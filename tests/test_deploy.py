@@ -260,7 +260,9 @@ def _paho(port: int, user: str | None = None, password: str | None = None) -> tu
 
 
 @pytest.mark.broker
-def test_the_shipped_broker_refuses_anonymous_clients_and_keeps_retained_messages() -> None:
+def test_the_shipped_broker_refuses_anonymous_clients_and_keeps_retained_messages(
+    compose: dict[str, object],
+) -> None:
     """docker/mosquitto-entrypoint.sh on the real Mosquitto with the shipped config, moved
     only to a free port and a temporary directory: it creates the account at the first
     start, refuses an anonymous client and a wrong password, accepts the account, keeps a
@@ -273,12 +275,14 @@ def test_the_shipped_broker_refuses_anonymous_clients_and_keeps_retained_message
     work = Path(tempfile.mkdtemp(prefix="streamprim-broker-"))
     work.chmod(0o755)
     try:
-        _run_the_shipped_broker(work)
+        health = _services(compose)["mosquitto"]["healthcheck"]["test"]  # type: ignore[index]
+        assert health[0] == "CMD-SHELL"
+        _run_the_shipped_broker(work, interpolate(health[1]))
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
 
-def _run_the_shipped_broker(work: Path) -> None:
+def _run_the_shipped_broker(work: Path, health_cmd: str) -> None:
     port = free_port()
     data, secrets = work / "data", work / "secrets"
     data.mkdir()
@@ -350,6 +354,12 @@ def _run_the_shipped_broker(work: Path) -> None:
         sub.loop_stop()
         sub.disconnect()
         assert got == [b'{"state":"online"}']
+        # the broker's compose health check, moved to this port and directory, passes
+        cmd = health_cmd.replace("/mosquitto/secrets/", f"{secrets}/").replace(
+            "-h localhost", f"-h 127.0.0.1 -p {port}"
+        )
+        hc = subprocess.run(["sh", "-c", cmd], capture_output=True, text=True, timeout=30)
+        assert hc.returncode == 0, hc.stdout + hc.stderr
         # and streamprim's own client, with the password file, as the compose services do
         res = subprocess.run(
             [sys.executable, "-m", "streamprim", "health", "--broker",
