@@ -183,6 +183,18 @@ def test_ascii_record_with_angles_or_position_out_of_range_is_rejected(
     assert stats.rejected["implausible"] == 1
 
 
+def test_an_extended_field_with_exponent_minus_zero_is_malformed() -> None:
+    # printf writes 5.0 as 5.00000E+00; a flipped sign gives E-00, which it never prints
+    # (found by the fuzz job: the record did not re-encode to its bytes)
+    fmt = RecordFormat(OutputList.parse("52,1"), Format.ASCII, Units.CM)
+    good = encode_record(1, (5.0, -2.5, 0.0), fmt)  # (no '01 ' inside: one rejection)
+    assert b" 5.00000E+00 " in good
+    bad = good.replace(b"5.00000E+00", b"5.00000E-00")
+    recs, stats = decode_bytes(good + bad + good, "52,1", units=Units.CM)
+    assert [r.raw for r in recs] == [good, good]
+    assert stats.rejected["malformed"] == 1
+
+
 # -------------------------------------------------------------------------------------
 # damaged station digits never make a capture decode to nothing
 

@@ -517,6 +517,11 @@ class _Layout:
         if wrong.any():
             rows, which = np.nonzero(wrong)
             bad[rows, self.ext_lead[which]] = True
+        # nor does it print an exponent of -00 ("5.00000E-00": a flipped sign)
+        minus_zero = eneg & (ed == 0)
+        if minus_zero.any():
+            rows, which = np.nonzero(minus_zero)
+            bad[rows, self.ext_esign[which]] = True
 
 
 # -------------------------------------------------------------------------------------
