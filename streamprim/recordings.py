@@ -18,8 +18,11 @@ sample. The format is a contract, documented in ``docs/recordings.md``::
 * Lines starting with ``#`` are comments; ``# key=value`` comments are metadata.
   Blank lines are ignored.
 * Rows come in frames: stations 1..s in order, one sample each (s is the ``# stations=N``
-  metadata, else the highest station in the file). A frame with a station missing is an
-  error like any other bad line.
+  metadata, else the highest station in the file that is not a phantom: a station with
+  too few rows to be real is a damaged station number, its rows bad lines). A frame with a
+  station missing is an error like any other bad line.
+* Each position coordinate lies within ``position_limit_cm`` (default ±1000 cm); ``units``
+  and ``stations`` metadata come before the first data line.
 
 By default the first bad line fails the read with a :class:`RecordingError` naming the file,
 line, field and value. With ``skip_bad=True`` bad lines (and the rows of incomplete frames)
@@ -557,7 +560,13 @@ def parse_recording(
                 problems = []
 
     rec_problems, keep = _row_checks(
-        arr, columns, lines, metadata, position_limit=position_limit_cm / scale, scale=scale
+        arr,
+        columns,
+        lines,
+        metadata,
+        position_limit=position_limit_cm / scale,
+        scale=scale,
+        infer_stations=True,
     )
     problems += rec_problems
     if not skip_bad and (problems or parse_problem is not None):
@@ -662,10 +671,12 @@ def _row_checks(
     *,
     position_limit: float = math.inf,
     scale: float = 1.0,
+    infer_stations: bool = False,
 ) -> tuple[list[_Problem], NDArray[np.bool_]]:
     """Vectorised per-row checks on parsed values: finite, position within
     ``position_limit`` (the file's units; ``scale`` converts them to cm for the message),
-    station, time order.
+    station (with ``infer_stations`` and no ``stations`` metadata, the rows of a station
+    too rare to be real: see :func:`_phantom_rows`), time order.
 
     Returns the first problem of each kind and the mask of rows to keep.
     """
@@ -716,6 +727,21 @@ def _row_checks(
             )
         )
         keep &= ~bad_st
+    if infer_stations and "stations" not in metadata:
+        phantom = _phantom_rows(st, keep)
+        if phantom.any():
+            r = int(np.flatnonzero(phantom)[0])
+            sr = int(st[r])
+            n_s = int((keep & (st == sr)).sum())
+            problems.append(
+                _Problem(
+                    int(lines[r]),
+                    "station",
+                    f"station {sr} is in only {n_s} of {int(keep.sum())} rows: a damaged "
+                    f"station number (if station {sr} is real, say '# stations={sr}')",
+                )
+            )
+            keep &= ~phantom
     # time must not go backwards relative to the rows kept before it; a row below the
     # running maximum never raises it, so the maximum over all kept rows is a plain cummax
     idx = np.flatnonzero(keep)
@@ -736,6 +762,27 @@ def _row_checks(
             )
             keep[idx[back]] = False
     return problems, keep
+
+
+PHANTOM_SHARE = 0.05
+"""Without ``# stations=N``, a station above every frequent one with fewer rows than this
+share of the most frequent station's is taken for damage (a tracker reports each of its
+stations once a cycle, so the real ones come in nearly equal numbers)."""
+
+
+def _phantom_rows(st: FloatArray, keep: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """The kept rows whose station is a phantom (see :data:`PHANTOM_SHARE`): a few rows
+    naming a higher station must not make every real frame incomplete."""
+    out = np.zeros(st.shape[0], dtype=bool)
+    values, counts = np.unique(st[keep], return_counts=True)
+    if values.size < 2:
+        return out
+    real = counts >= PHANTOM_SHARE * counts.max()
+    top = values[real].max()
+    rare = values[(values > top) & ~real]
+    if rare.size:
+        out = keep & np.isin(st, rare)
+    return out
 
 
 def _fmt(v: float) -> str:

@@ -412,3 +412,39 @@ def test_live_source_leaves_out_flipped_digits_that_jump_and_counts_them() -> No
         allowed = MAX_SPEED_CM_S * np.maximum(np.diff(t[m]), MIN_STEP_S) + JUMP_SLACK_CM
         assert (step <= allowed).all()
     assert faults >= 8  # about 60 flips, a quarter in a tens or hundreds digit
+
+
+def _two_station_csv(frames: int, phantoms: dict[int, int]) -> tuple[str, list[int]]:
+    """``frames`` frames of stations 1, 2; row i replaced by station phantoms[i]."""
+    lines = [HEAD.strip()]
+    xyz = _walk(2 * frames) + 20.0
+    for i in range(2 * frames):
+        s = phantoms.get(i, i % 2 + 1)
+        x, y, z = xyz[i]
+        lines.append(f"{i / 120.0!r},{s},{x:.2f},{y:.2f},{z:.2f}")
+    return "\n".join(lines) + "\n", sorted(i + 2 for i in phantoms)  # 1-based, after header
+
+
+def test_csv_a_few_rows_of_a_phantom_station_do_not_drop_every_frame() -> None:
+    # 12 rows of station 2 damaged into 3 or 4 among 4000: without '# stations=' the
+    # highest station used to be 4, and every real frame was incomplete
+    phantoms = {i: 3 + (i % 3 == 0) for i in range(101, 3000, 250)}
+    text, lines = _two_station_csv(2000, phantoms)
+    with pytest.raises(RecordingError, match=r"station [34] is in only \d+ of 4000 rows") as exc:
+        parse_recording(text, source="rec.csv")
+    assert exc.value.line in lines
+    assert exc.value.field == "station"
+    rec = parse_recording(text, source="rec.csv", skip_bad=True)
+    assert rec.stations == 2
+    assert len(rec) == 4000 - 2 * len(phantoms)  # each phantom costs its frame only
+    assert rec.skipped == 2 * len(phantoms)
+
+
+def test_csv_a_declared_or_frequent_station_is_never_a_phantom() -> None:
+    text, _ = _two_station_csv(2000, {})
+    assert len(parse_recording("# stations=2\n" + text)) == 4000
+    # a short recording: no station is rare enough to be damage
+    short, _ = _two_station_csv(10, {3: 3})
+    with pytest.raises(RecordingError, match=r"frame has stations \[1, 2, 3\]|missing") as exc:
+        parse_recording(short)
+    assert "damaged station number" not in str(exc.value)
