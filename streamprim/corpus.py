@@ -75,7 +75,7 @@ from streamprim.recordings import Recording, read_recording, write_recording
 FloatArray = NDArray[np.float64]
 Pose = tuple[float, float, float, float]
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 CYCLE_HZ = 120.0
 """The FASTRAK's measurement cycle, shared by the receivers (Hz)."""
 STATIONS = 4
@@ -85,6 +85,14 @@ POSITION_DECIMALS = 4
 """Reported positions are rounded to 1e-4 cm."""
 VIBRATION_CM = (0.05, 0.08, 0.1, 0.12)
 """Ringing of each sensor's fastener while the arm moves fast, RMS per axis (cm)."""
+ORIENTATION_NOISE_DEG = 0.15
+"""Each reported attitude is turned by a random rotation of this size (1 sd per axis, deg):
+the FASTRAK's static orientation accuracy."""
+ORIENTATION_DECIMALS = 5
+"""Reported quaternion components are rounded to 1e-5."""
+MAX_OFFSET_CM = (5.0, 4.5, 3.5, 2.5)
+"""Farthest each sensor sits from its bone's axis (cm): upper arm, forearm, wrist, finger."""
+_PLACEMENT_STREAM = 7
 SINGULAR_MARGIN_DEG = 20.0
 """Poses keep |saa| <= 90 - this margin."""
 RANGE_MARGIN_DEG = 3.0
@@ -261,6 +269,8 @@ class SubjectTraits:
     vib_damping: float
     vib_gain: float  # coupling of the sensor's acceleration into the fastener
     drift_cm: float  # scale of the shoulder drift
+    mounts: tuple[tuple[float, float, float, float], ...] = ()
+    # each receiver's attitude in its segment's frame (scalar-first quaternions)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
@@ -277,6 +287,7 @@ class SubjectTraits:
             "vibration_damping": self.vib_damping,
             "vibration_gain": self.vib_gain,
             "drift_cm": self.drift_cm,
+            "receiver_mounts": [list(q) for q in self.mounts],
         }
 
 
@@ -290,9 +301,18 @@ def subject_traits(subject: int, *, seed: int = 0) -> SubjectTraits:
     fore = 26.0 * scale * float(rng.normal(1.0, 0.02))
     hand = 19.0 * scale * float(rng.normal(1.0, 0.03))
     base = Anthropometry.from_lengths(upper, fore, hand).offsets_array()
-    # bands are never placed exactly: off the nominal spot by up to a cm or two
-    jitter = rng.uniform(-1, 1, (4, 3)) * np.array([0.8, 0.6, 1.5])
-    offs = base + jitter
+    # where the bands sit is the experimenter's choice, not the model's: each sensor
+    # anywhere from on the bone's axis to MAX_OFFSET_CM off it, on any side, and a cm or
+    # two along the segment from the nominal spot (drawn apart from the other traits, so
+    # they stay what they were); each receiver mounted at its own angle
+    prng = np.random.default_rng([seed, subject, _PLACEMENT_STREAM])
+    radius = prng.uniform(0.0, 1.0, 4) * np.asarray(MAX_OFFSET_CM)
+    side = prng.uniform(-math.pi, math.pi, 4)
+    offs = base.copy()
+    offs[:, 0] = radius * np.cos(side)
+    offs[:, 1] = radius * np.sin(side)
+    offs[:, 2] += prng.uniform(-1.5, 1.5, 4)
+    mounts = tuple(_random_quaternion(prng) for _ in range(4))
     anth = Anthropometry(
         upper_arm_cm=round(upper, 3),
         forearm_cm=round(fore, 3),
@@ -316,7 +336,17 @@ def subject_traits(subject: int, *, seed: int = 0) -> SubjectTraits:
         vib_damping=float(rng.uniform(0.08, 0.2)),
         vib_gain=float(rng.uniform(1.0, 2.0)),
         drift_cm=float(rng.uniform(0.8, 2.0)),
+        mounts=mounts,
     )
+
+
+def _random_quaternion(rng: np.random.Generator) -> tuple[float, float, float, float]:
+    """A uniformly random attitude (scalar-first unit quaternion, q0 >= 0)."""
+    q = rng.normal(0.0, 1.0, 4)
+    q /= np.linalg.norm(q)
+    if q[0] < 0:
+        q = -q
+    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 
 # ------------------------------------------------------------------------------ items
@@ -528,11 +558,14 @@ def generate_item(subject: int, stimulus: int, *, seed: int = 0) -> CorpusItem:
     measured = true_sensors + vib + noise
     station = (ticks % STATIONS).astype(np.int64)
     xyz = np.round(measured[ticks, station], POSITION_DECIMALS)
+    quat = _attitudes(pose.r_shoulder, pose.r_forearm, station, traits, seed, subject, stimulus)
     name = _item_name(subject, stimulus)
     rec = Recording(
         t=t,
         station=(station + 1).astype(np.int8),
         xyz=xyz,
+        orientation=quat,
+        orientation_kind="quaternion",
         metadata={
             "source": "streamprim corpus",
             "corpus_version": str(FORMAT_VERSION),
@@ -562,6 +595,41 @@ def generate_item(subject: int, stimulus: int, *, seed: int = 0) -> CorpusItem:
         stimulus_name=stim.name,
         seed=seed,
     )
+
+
+def _attitudes(
+    r_shoulder: FloatArray,
+    r_forearm: FloatArray,
+    station: NDArray[np.int64],
+    traits: SubjectTraits,
+    seed: int,
+    subject: int,
+    stimulus: int,
+) -> FloatArray:
+    """Each sample's receiver attitude ``(m, 4)``: its segment's frame at the sample time
+    (upper arm for station 1, forearm for 2-4) times the receiver's mount, turned by a
+    little noise, as a scalar-first quaternion (q0 >= 0), rounded."""
+    from fastrak.orientation import matrix_to_quaternion, quaternion_to_matrix
+
+    m = station.shape[0]
+    rows = np.arange(m)
+    seg = np.where((station == 0)[:, None, None], r_shoulder, r_forearm)
+    mounts = quaternion_to_matrix(np.asarray(traits.mounts, dtype=np.float64))
+    att = seg @ mounts[station]
+    # noise: a small rotation about a random axis, in the receiver's frame; its own stream,
+    # so the positions are what they were
+    nrng = np.random.default_rng([seed, subject, stimulus, _PLACEMENT_STREAM])
+    w = np.radians(nrng.normal(0.0, ORIENTATION_NOISE_DEG, (m, 3)))
+    th = np.linalg.norm(w, axis=1)
+    k = w / np.maximum(th, 1e-300)[:, None]
+    kx = np.zeros((m, 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx[:, 1, 0], kx[:, 2, 0], kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s_, c_ = np.sin(th)[:, None, None], np.cos(th)[:, None, None]
+    turn = np.eye(3)[None] + s_ * kx + (1.0 - c_) * (kx @ kx)
+    q = matrix_to_quaternion(att[rows] @ turn)
+    out: FloatArray = np.round(q, ORIENTATION_DECIMALS)
+    return out
 
 
 # ------------------------------------------------------------------------------ corpus

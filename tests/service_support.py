@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from streamprim.messages import SegmentMessage
+from streamprim.recordings import Recording
 
 ROOT = Path(__file__).parents[1]
 SCHEMA: dict[str, Any] = json.loads((ROOT / "docs" / "schema" / "segment.schema.json").read_text())
@@ -45,6 +46,11 @@ def model_path() -> Path:
 
     res = train(load_inputs(corpus_paths()), components=4, clusters=2, tables=False)
     return res.model.save(workdir() / "small.npz")
+
+
+def positions_only(rec: Recording) -> Recording:
+    """``rec`` without the receivers' attitudes (what a positions-only source gives)."""
+    return Recording(t=rec.t, station=rec.station, xyz=rec.xyz, metadata=dict(rec.metadata))
 
 
 def comparable(msg: SegmentMessage | dict[str, Any]) -> dict[str, Any]:

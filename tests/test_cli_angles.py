@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -63,14 +64,20 @@ def test_angles_with_joints_and_saved_calibration(
     assert np.all(rms < [2.0, 2.5, 5.0, 3.0]), rms
     # joints: the arm the calibration found, in the body frame (origin: calibrated shoulder)
     calib = Calibration.load(cal)
+    # the corpus has the receivers' attitudes: the joints are placed with the lengths the
+    # receivers' rigid fit found
+    assert calib.receivers is not None
+    arm = replace(
+        calib.anthropometry,
+        upper_arm_cm=calib.receivers.upper_arm_cm,
+        forearm_cm=calib.receivers.forearm_cm,
+    )
     shoulder_body = data[:, 5:8]
     assert np.max(np.linalg.norm(shoulder_body, axis=1)) < 5.0  # drift: a few cm at most
-    pose = forward(data[:, 1:5], calib.anthropometry, shoulder=shoulder_body)
+    pose = forward(data[:, 1:5], arm, shoulder=shoulder_body)
     np.testing.assert_allclose(data[:, 8:11], pose.elbow, atol=1e-4)
     np.testing.assert_allclose(data[:, 11:14], pose.wrist, atol=1e-4)
-    assert np.linalg.norm(data[0, 8:11] - data[0, 5:8]) == pytest.approx(
-        calib.anthropometry.upper_arm_cm, abs=1e-4
-    )
+    assert np.linalg.norm(data[0, 8:11] - data[0, 5:8]) == pytest.approx(arm.upper_arm_cm, abs=1e-4)
     # the true elbow in the same frame (origin at the true shoulder at t=0)
     true_elbow = forward(item.truth_angles, item.anthropometry).elbow
     assert np.sqrt(np.mean(np.sum((data[:, 8:11] - data[:, 5:8] - true_elbow) ** 2, axis=1))) < 1.5
@@ -89,7 +96,7 @@ def test_angles_to_stdout_with_skip_bad(rec_path: Path, tmp_path: Path) -> None:
     first_data = next(i for i, ln in enumerate(lines) if ln[0].isdigit())
     bad = tmp_path / "bad.csv"
     # a garbled row: without --skip-bad the read fails naming line and field
-    lines[first_data + 40] = "1.3,2,abc,1,2\n"
+    lines[first_data + 40] = "1.3,2,abc,1,2,1,0,0,0\n"
     bad.write_text("".join(lines))
     proc = subprocess.run(
         [sys.executable, "-m", "streamprim", "angles", str(bad), "-o", "-"],

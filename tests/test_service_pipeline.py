@@ -13,7 +13,7 @@ from pathlib import Path
 import jsonschema
 import pytest
 from conftest import Mosquitto
-from service_support import SCHEMA, comparable, corpus_paths, model_path
+from service_support import SCHEMA, comparable, corpus_paths, model_path, positions_only
 
 from streamprim.messages import SegmentMessage
 from streamprim.primitives.classify import classify_recording
@@ -42,11 +42,13 @@ def test_pipeline_equals_batch_classify_for_any_chunking(chunk: int) -> None:
     rec = read_recording(corpus_paths()[0])
     batch = classify_recording(rec, model, tracker="arm1")
     assert len(batch) >= 2
-    p = TrackerPipeline("arm1", model, stations=rec.stations)
+    assert rec.orientation is not None  # the corpus carries the receivers' attitudes
+    p = TrackerPipeline("arm1", model, stations=rec.stations, orientation_kind=rec.orientation_kind)
     got: list[SegmentMessage] = []
     for a in range(0, len(rec), chunk):
         b = a + chunk
-        got += p.push(StationChunk(rec.t[a:b], rec.station[a:b], rec.xyz[a:b])).segments
+        ori = rec.orientation[a:b]
+        got += p.push(StationChunk(rec.t[a:b], rec.station[a:b], rec.xyz[a:b], ori)).segments
     got += p.finish().segments
     assert [_strip_rate(comparable(m)) for m in got] == [_strip_rate(comparable(m)) for m in batch]
     assert [m.fs_hz for m in got] == pytest.approx([m.fs_hz for m in batch], rel=1e-9)
@@ -326,7 +328,8 @@ def test_trackers_of_one_process_run_together_and_each_gets_its_own_segments() -
     from streamprim.service.daemon import TrackerJob, serve
 
     model = PrimitiveModel.load(model_path())
-    recs = [read_recording(p) for p in corpus_paths()]
+    # positions only, as the serial source hands them: the fused live step's case
+    recs = [positions_only(read_recording(p)) for p in corpus_paths()]
     recs.append(recs[0])  # the same motion twice: two trackers, two states
 
     class FrameByFrame:
@@ -407,7 +410,7 @@ def test_a_bad_chunk_ends_its_own_tracker_and_the_batch_goes_on() -> None:
     from streamprim.service.daemon import TrackerJob, serve
 
     model = PrimitiveModel.load(model_path())
-    recs = [read_recording(p) for p in corpus_paths()]
+    recs = [positions_only(read_recording(p)) for p in corpus_paths()]
     recs = [recs[0], recs[-1], recs[0]]
 
     class FrameByFrame:

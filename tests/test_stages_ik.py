@@ -214,16 +214,24 @@ def test_station_time_alignment_reduces_the_error_of_fast_movement() -> None:
 
 
 @pytest.mark.parametrize(("subject", "stimulus"), [(1, 3), (4, 8), (7, 14), (10, 19)])
-def test_corpus_angle_error_stays_small(subject: int, stimulus: int) -> None:
+@pytest.mark.parametrize("attitudes", [True, False])
+def test_corpus_angle_error_stays_small(subject: int, stimulus: int, attitudes: bool) -> None:
     """Regression bound on the online path (functional calibration, no ground truth used)
     against the corpus truth: noise, fastener vibration, shoulder drift, staggered
-    stations. Measured medians over the whole corpus are in docs/kinematics.md; these
-    bounds are two to four times the measured values of these recordings."""
+    stations, sensors anywhere from on the bone to 5 cm off it. With the receivers'
+    attitudes (the corpus has them) and from positions alone. Measured medians over the
+    whole corpus are in docs/kinematics.md; these bounds are about twice the measured values
+    of these recordings (er with attitudes: the elbow's zero is a convention the corpus's
+    rigid hand cannot show, see docs/kinematics.md)."""
     item = generate_item(subject, stimulus, seed=0)
-    t, angles = recording_angles(item.recording)
+    rec = item.recording
+    if not attitudes:
+        rec = Recording(t=rec.t, station=rec.station, xyz=rec.xyz, metadata=rec.metadata)
+    t, angles = recording_angles(rec)
     assert np.array_equal(t, item.truth_t)
     rms = np.sqrt(np.mean(wrapped(angles, item.truth_angles) ** 2, axis=0))
-    assert np.all(rms < [2.0, 2.5, 5.0, 3.0]), rms
+    bound = [1.0, 1.0, 1.0, 8.0] if attitudes else [1.5, 6.0, 6.5, 6.0]
+    assert np.all(rms < bound), rms
 
 
 def test_no_frame_lands_in_a_wrong_minimum() -> None:
@@ -237,7 +245,7 @@ def test_no_frame_lands_in_a_wrong_minimum() -> None:
     out = IKChunk.concatenate([stage.process_detailed(item.recording.frames()), stage.flush()])
     assert out.residual_cm.max() < 0.6
     rms = np.sqrt(np.mean(wrapped(out.angles, item.truth_angles) ** 2, axis=0))
-    assert np.all(rms < [1.0, 1.0, 2.0, 1.5]), rms
+    assert np.all(rms < [1.0, 1.0, 3.0, 1.5]), rms
 
 
 def test_the_live_case_of_many_stages_solves_together_as_each_stage_alone() -> None:

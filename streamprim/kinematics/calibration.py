@@ -34,6 +34,7 @@ the joint positions ``streamprim angles --joints`` writes, never for the angles.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 from collections.abc import Mapping
@@ -53,9 +54,12 @@ from streamprim.kinematics.inverse import (
     fit_residual_cm,
     solve_fixed,
 )
-from streamprim.kinematics.model import Anthropometry
+from streamprim.kinematics.model import JOINT_RANGES_DEG, Anthropometry
+from streamprim.kinematics.receivers import ReceiverMounts, fit_arm_from_attitudes
 
 FloatArray = NDArray[np.float64]
+
+_log = logging.getLogger(__name__)
 
 FORMAT = "streamprim-calibration"
 VERSION = 1
@@ -86,6 +90,14 @@ posterior standard deviation in its worst direction): the arm did not turn at th
 
 MIN_SPREAD_CM = 0.8
 """Sensor 1 must move at least this much (RMS, cm) for the shoulder to be found."""
+
+LAST_RESORT_SHOULDER_SD_CM = 2.0
+""":func:`calibrate` with ``last_resort`` (a short recording's end, or the stream's last
+try) accepts a shoulder centre this uncertain (cm): the arm barely turned at the shoulder,
+so its angles are approximate (a warning says so) but the recording is not lost."""
+
+LAST_RESORT_SPREAD_CM = 0.3
+"""The movement of sensor 1 (RMS, cm) that ``last_resort`` needs."""
 
 RING_CANDIDATES = 8
 """Shoulder starts tried around sensor 1's path besides the sphere and circle fits."""
@@ -143,7 +155,9 @@ class Calibration:
     identity when the subject faces the transmitter's +X. ``tracking``: shoulder sway.
     ``method``, ``frames``, ``duration_s``, ``residual_cm``, ``shoulder_sd_cm``: how it was
     obtained (the RMS sensor fit residual, and how uncertain the shoulder centre was left:
-    posterior sd in its worst direction, both cm).
+    posterior sd in its worst direction, both cm). ``receivers``: how the receivers are
+    mounted (:mod:`streamprim.kinematics.receivers`), when the calibration window had their
+    attitudes and they held still on the arm; then the angles come from the attitudes.
     """
 
     shoulder_cm: tuple[float, float, float]
@@ -155,6 +169,7 @@ class Calibration:
     duration_s: float = 0.0
     residual_cm: float | None = None
     shoulder_sd_cm: float | None = None
+    receivers: ReceiverMounts | None = None
 
     def __post_init__(self) -> None:
         sh = np.asarray(self.shoulder_cm, dtype=np.float64)
@@ -213,6 +228,7 @@ class Calibration:
                 "residual_cm": self.residual_cm,
                 "shoulder_sd_cm": self.shoulder_sd_cm,
             },
+            **({} if self.receivers is None else {"receivers": self.receivers.to_dict()}),
         }
 
     @classmethod
@@ -284,6 +300,9 @@ class Calibration:
                 f"got {tr_d['enabled']!r}"
             )
         tracking = _field(source, "shoulder_tracking", lambda x: ShoulderTracking(**x), dict(tr_d))
+        receivers = None
+        if d.get("receivers") is not None:
+            receivers = _field(source, "receivers", ReceiverMounts.from_dict, d["receivers"])
         fit = d.get("fit", {}) or {}
         try:
             return cls(
@@ -298,6 +317,7 @@ class Calibration:
                 shoulder_sd_cm=(
                     None if fit.get("shoulder_sd_cm") is None else float(fit["shoulder_sd_cm"])
                 ),
+                receivers=receivers,
             )
         except KinematicsError as exc:
             raise KinematicsError(f"{source}: {exc}") from exc
@@ -360,7 +380,9 @@ def fit_sphere(points: FloatArray) -> tuple[FloatArray, float]:
     return c + mu, math.sqrt(max(r2, 0.0))
 
 
-def _shoulder_candidates(p1: FloatArray, r_nominal: float) -> list[FloatArray]:
+def _shoulder_candidates(
+    p1: FloatArray, r_nominal: float, min_spread_cm: float = MIN_SPREAD_CM
+) -> list[FloatArray]:
     """Starting shoulder centres from sensor 1's path ``p1`` ``(n, 3)`` (body axes).
 
     The sphere fit when the path spans a surface; a circle fit (both sides of its plane) when
@@ -373,11 +395,11 @@ def _shoulder_candidates(p1: FloatArray, r_nominal: float) -> list[FloatArray]:
     _, sv, vt = np.linalg.svd(x, full_matrices=False)
     spread = np.zeros(3)
     spread[: sv.shape[0]] = sv / math.sqrt(max(x.shape[0], 1))
-    if spread[0] < MIN_SPREAD_CM:
+    if spread[0] < min_spread_cm:
         raise KinematicsError(
             f"cannot calibrate: the upper-arm sensor (station 1) moved too little "
             f"(RMS spread {spread[0]:.2f} cm along its main direction, at least "
-            f"{MIN_SPREAD_CM} cm needed): move the whole arm at the shoulder in the first "
+            f"{min_spread_cm} cm needed): move the whole arm at the shoulder in the first "
             f"seconds, or give a calibration file"
         )
     e1, e2, e3 = vt[0], vt[1], vt[2]
@@ -720,6 +742,14 @@ def _shoulder_sd(
     return float(math.sqrt(max(float(np.max(np.linalg.eigvalsh(cov))), 0.0)))
 
 
+def _regauged_er(fore_fit: FloatArray, fore: FloatArray, er: FloatArray) -> FloatArray:
+    """The fitted elbow angles ``er`` in the gauge of :func:`_regauge_elbow`: the offsets
+    turned by ``Ry(-d)`` about the hinge mean every angle grows by ``d``."""
+    d_fit = math.atan2(float(fore_fit[1, 0]), float(fore_fit[1, 2]))
+    d_new = math.atan2(float(fore[1, 0]), float(fore[1, 2]))
+    return np.asarray(er + (d_fit - d_new))
+
+
 def _regauge_elbow(fore: FloatArray) -> FloatArray:
     """Forearm sensor offsets ``(3, 3)`` re-expressed so the forearm axis is the
     least-squares line through the elbow and the three sensors, in the hinge plane.
@@ -738,6 +768,42 @@ def _regauge_elbow(fore: FloatArray) -> FloatArray:
     return out
 
 
+ELBOW_HYPEREXTENSION_DEG = 10.0
+"""Most an elbow bends backwards (deg): beyond it a pose is taken as the mirror solution."""
+
+
+def _branch_score(r: FloatArray, er: FloatArray) -> float:
+    """How anatomical the fitted poses are: the share of frames whose elbow bends forwards
+    (er >= -ELBOW_HYPEREXTENSION_DEG) plus the share whose humeral rotation is in range."""
+    er_deg = np.degrees(er)
+    hr = np.degrees(np.arctan2(r[:, 1, 0], r[:, 1, 1]))
+    lo, hi = JOINT_RANGES_DEG["hr"]
+    ok_er = (er_deg >= -ELBOW_HYPEREXTENSION_DEG) & (er_deg <= JOINT_RANGES_DEG["er"][1] + 20.0)
+    ok_hr = (hr >= lo - 20.0) & (hr <= hi + 20.0)
+    return float(np.mean(ok_er)) + float(np.mean(ok_hr))
+
+
+def _anatomical_branch(
+    prm: _Params, r: FloatArray, er: FloatArray
+) -> tuple[_Params, FloatArray, FloatArray]:
+    """The fit, or its mirror if that is the anatomical one.
+
+    Turning the upper-arm frame half a turn about its own axis and bending the elbow the
+    other way (``R -> R Rz(180)``, ``er -> -er``), with every sensor offset's x and y
+    negated, puts every sensor exactly where it was: the sensors cannot tell an arm from its
+    mirror (with the straps on the other side and the elbow bent backwards). A human elbow
+    does not bend backwards, and humeral rotation stays within about +-90 degrees: the branch
+    whose poses are anatomical is kept."""
+    flip = np.array([-1.0, -1.0, 1.0])
+    r_m = r * flip[None, None, :]  # R Rz(180): the x and y columns negated
+    er_m = -er
+    if _branch_score(r_m, er_m) <= _branch_score(r, er):
+        return prm, r, er
+    fore = prm.fore * flip[None, :]
+    mirrored = _Params(knots=prm.knots.copy(), o1=prm.o1 * flip, upper=prm.upper, fore=fore)
+    return mirrored, r_m, er_m
+
+
 def calibrate(
     sensors_cm: ArrayLike,
     t: ArrayLike | None = None,
@@ -746,22 +812,30 @@ def calibrate(
     tracking: ShoulderTracking | None = None,
     nominal: Anthropometry | None = None,
     iterations: int = 40,
+    attitudes: ArrayLike | None = None,
+    last_resort: bool = False,
 ) -> Calibration:
     """Functional calibration from sensor positions ``(n, 4, 3)`` cm (transmitter frame).
 
     ``t`` ``(n,)`` s are the frame times (default: 30 Hz); the shoulder may drift linearly
     over the frames given (use the first seconds of a recording). ``body_rotation``: the
     body axes (default: the subject faces +X). ``nominal``: the arm the weak priors and the
-    start use (default :class:`Anthropometry`). The returned calibration's ``shoulder_cm``
-    is the centre at the first frame. Raises :class:`KinematicsError` when the upper arm
-    moved too little to locate the shoulder.
+    start use (default :class:`Anthropometry`). ``attitudes`` ``(n, 4, 3, 3)``: the
+    receivers' attitudes (transmitter frame), when the recording has them: their mounts are
+    then calibrated too (:mod:`streamprim.kinematics.receivers`). ``last_resort``: accept a
+    movement that locates the shoulder only roughly (:data:`LAST_RESORT_SHOULDER_SD_CM`),
+    with a warning, where no more data will come. The returned calibration's
+    ``shoulder_cm`` is the centre at the first frame. Raises :class:`KinematicsError` when
+    the upper arm moved too little to locate the shoulder.
     """
     from threadpoolctl import threadpool_limits
 
     # one BLAS thread: the fit's products are small, threads only contend (10x slower on a
     # busy 2-core machine), and the result is then the same to the last bit everywhere
     with threadpool_limits(limits=1, user_api="blas"):
-        return _calibrate(sensors_cm, t, body_rotation, tracking, nominal, iterations)
+        return _calibrate(
+            sensors_cm, t, body_rotation, tracking, nominal, iterations, attitudes, last_resort
+        )
 
 
 def _calibrate(
@@ -771,6 +845,8 @@ def _calibrate(
     tracking: ShoulderTracking | None,
     nominal: Anthropometry | None,
     iterations: int,
+    attitudes: ArrayLike | None = None,
+    last_resort: bool = False,
 ) -> Calibration:
     p_tr = _check_sensors(sensors_cm)
     n = p_tr.shape[0]
@@ -813,7 +889,9 @@ def _calibrate(
         prm0.fore[1, 0] = 0.0
         return prm0, _prior(prm0, np.diff(knots_t), tracking, GEOMETRY_PRIOR_SD_CM, radii)
 
-    cands = _shoulder_candidates(p[:, 0, :], r_nom)
+    cands = _shoulder_candidates(
+        p[:, 0, :], r_nom, LAST_RESORT_SPREAD_CM if last_resort else MIN_SPREAD_CM
+    )
     all_rows = np.arange(p.shape[0])
     if len(cands) > KEEP_CANDIDATES:
         rows = np.unique(np.linspace(0, p.shape[0] - 1, SCREEN_FRAMES).round().astype(np.intp))
@@ -832,6 +910,7 @@ def _calibrate(
             best = (cost, prm, r, er, prior)
     assert best is not None
     cost, prm, r, er, best_prior = best
+    prm, r, er = _anatomical_branch(prm, r, er)
     geom = prm.geometry()
     s_t = w @ prm.knots
     m, _ = geom.model_points(er)
@@ -840,12 +919,21 @@ def _calibrate(
     sd = math.sqrt(float(np.sum(resid**2)) / dof)
     rms = float(np.sqrt(np.mean(np.sum(resid**2, axis=-1))))
     shoulder_sd = _shoulder_sd(p, w, prm, best_prior, r, er, max(sd, 0.05))
-    if shoulder_sd > MAX_SHOULDER_SD_CM:
+    max_sd = LAST_RESORT_SHOULDER_SD_CM if last_resort else MAX_SHOULDER_SD_CM
+    if shoulder_sd > max_sd:
         raise KinematicsError(
             f"cannot calibrate: the movement does not locate the shoulder (its centre is "
-            f"uncertain by {shoulder_sd:.1f} cm, at most {MAX_SHOULDER_SD_CM} cm allowed): "
+            f"uncertain by {shoulder_sd:.1f} cm, at most {max_sd} cm allowed): "
             f"move the whole arm at the shoulder (raise it, swing it) in the first seconds, "
             f"or give a calibration file"
+        )
+    if shoulder_sd > MAX_SHOULDER_SD_CM:
+        _log.warning(
+            "calibration: the movement locates the shoulder only to %.1f cm (%.1f s of frames): "
+            "the angles are approximate; move the whole arm at the shoulder, or give a "
+            "calibration file",
+            shoulder_sd,
+            float(tt[-1] - tt[0]),
         )
     fore = _regauge_elbow(prm.fore)
     o3z = float(fore[1, 2])
@@ -860,6 +948,19 @@ def _calibrate(
         ),
     )
     shoulder_tr = body.T @ prm.knots[0]
+    receivers = None
+    if attitudes is not None:
+        att = np.asarray(attitudes, dtype=np.float64)
+        if att.shape != (n, 4, 3, 3):
+            raise KinematicsError(
+                f"attitudes must have shape ({n}, 4, 3, 3) (one matrix per station); "
+                f"got {att.shape}"
+            )
+        # the poses in the convention the angles use: the elbow angle regauged as the offsets
+        er_g = _regauged_er(prm.fore, fore, er)
+        receivers, why = fit_arm_from_attitudes(p_tr[idx], att[idx], tt[idx], body, (r, er_g))
+        if receivers is None:
+            _log.warning("calibration: not using the receivers' attitudes: %s", why)
     return Calibration(
         shoulder_cm=(float(shoulder_tr[0]), float(shoulder_tr[1]), float(shoulder_tr[2])),
         anthropometry=anth,
@@ -870,6 +971,7 @@ def _calibrate(
         duration_s=float(tt[-1] - tt[0]),
         residual_cm=rms,
         shoulder_sd_cm=shoulder_sd,
+        receivers=receivers,
     )
 
 

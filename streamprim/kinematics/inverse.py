@@ -108,6 +108,24 @@ FRESH_ITERATIONS = 4
 """Gauss-Newton iterations from the closed-form start about a known centre: a retried
 frame, and every frame when shoulder tracking is off."""
 
+BRANCH_ER_MIN_RAD = 0.0
+"""A frame whose elbow angle is below this (rad: bent backwards, or hyperextended) is solved
+again from its mirror pose (``R Rz(180)``, ``-er``: with the sensors near the bone's axis
+both fit about equally), and the mirror is kept where it bends the elbow further forwards
+and fits within :data:`BRANCH_TOLERANCE_CM` of the original. A human elbow hyperextends by
+a few degrees at most and never bends backwards; where the sensors sit off the bone's axis
+the mirror misfits by centimetres and a real hyperextension stays as it is."""
+
+BRANCH_TOLERANCE_CM = 1.5
+"""How much worse (RMS, cm) the anatomical mirror of a backwards-bent elbow may fit and still
+be kept: about what a real arm's model errors leave (the bands on the skin, the hand's
+sensor turning at the wrist; measured on imported motion capture, where 0.5 cm left
+clips with frames bent backwards). Where the sensors sit a few cm off the bone's axis the
+mirror misfits by more and is refused."""
+
+BRANCH_ITERATIONS = 2
+"""Gauss-Newton iterations from the mirror pose."""
+
 
 # --------------------------------------------------------------------------------------------
 # small vectorised helpers
@@ -1685,12 +1703,41 @@ def _finish(
         idx = bad[better]
         rm2 = np.concatenate(r2, axis=1).reshape(-1, 3, 3)
         rm[idx], er_f[idx], resid[idx] = rm2[better], er2[better, 0], resid2[better]
+    _anatomical(arm, rel, rm, er_f, resid)
     if len(solvers) == 1:
         solver = solvers[0]
         angles, solver.last_sfe_ = angles_from_rotation(rm, er_f, solver.last_sfe_)
         shoulder = _to_transmitter(body, sh)
         return [IKResult(angles=angles, shoulder_cm=shoulder, residual_cm=resid)]
     return _angles(solvers, counts, rm, er_f, resid, _to_transmitter(body, sh))
+
+
+def _anatomical(arm: _Arm, rel: _Vec, rm: FloatArray, er_f: FloatArray, resid: FloatArray) -> None:
+    """Frames whose elbow bends backwards (``er`` < :data:`BRANCH_ER_MIN_RAD`) solved again
+    from their mirror pose, which is kept (in place) where it bends further forwards and fits
+    within :data:`BRANCH_TOLERANCE_CM`: the sensors near the bone's axis cannot tell the two
+    apart, and a human elbow does not bend backwards."""
+    # the solve leaves er unwrapped: its angle in [-pi, pi) is what bends backwards or not
+    er_w = (er_f + math.pi) % (2.0 * math.pi) - math.pi
+    low = np.flatnonzero(er_w < BRANCH_ER_MIN_RAD)
+    if not low.size:
+        return
+    pr: _Vec = (rel[0][low], rel[1][low], rel[2][low])
+    sub = arm.rows(low)
+    m = rm[low]
+    r2: _Rot = (
+        -m[:, 0, 0:1], -m[:, 0, 1:2], m[:, 0, 2:3],
+        -m[:, 1, 0:1], -m[:, 1, 1:2], m[:, 1, 2:3],
+        -m[:, 2, 0:1], -m[:, 2, 1:2], m[:, 2, 2:3],
+    )  # fmt: skip
+    er2 = -er_w[low][:, None]
+    for _ in range(BRANCH_ITERATIONS):
+        r2, er2, _, _ = _gn(sub, pr, r2, er2, None)
+    resid2 = _resid(sub, pr, r2, er2)[:, 0]
+    ok = (er2[:, 0] > er_w[low]) & (resid2 < resid[low] + BRANCH_TOLERANCE_CM)
+    idx = low[ok]
+    rm[idx] = np.concatenate(r2, axis=1).reshape(-1, 3, 3)[ok]
+    er_f[idx], resid[idx] = er2[ok, 0], resid2[ok]
 
 
 def _angles(

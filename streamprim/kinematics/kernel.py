@@ -33,7 +33,8 @@ ROW = 39
 CFG_FIELDS = (
     "INIT_ITERATIONS", "TRACK_ITERATIONS", "RETRY_MEASURE_CM", "RETRY_TRACK_ITERATIONS",
     "SHOULDER_GATE_CM", "FILTER_BLOCK_FRAMES", "FINAL_ITERATIONS", "RETRY_RESIDUAL_CM",
-    "FRESH_ITERATIONS", "SINGULAR_COS_SAA",
+    "FRESH_ITERATIONS", "SINGULAR_COS_SAA", "BRANCH_ER_MIN_RAD", "BRANCH_TOLERANCE_CM",
+    "BRANCH_ITERATIONS",
 )  # fmt: skip
 
 # state per solver (inverse.IKSolver): block variance (6), block centre (3), block time
@@ -526,6 +527,7 @@ def solve(
     gate_cm, block = cfg[4], int(cfg[5])
     final_it, retry_resid, fresh_it = int(cfg[6]), cfg[7], int(cfg[8])
     singular_cos = cfg[9]
+    er_min, branch_tol, branch_it = cfg[10], cfg[11], int(cfg[12])
     zero3 = (0.0, 0.0, 0.0)
     for j in range(rows.shape[0]):
         a = rows[j]
@@ -594,6 +596,16 @@ def solve(
                 r2, er2 = _solve_soa(a, rx, ry, rz, fresh_it)
                 res2 = _resid(a, rx, ry, rz, r2, er2)
                 if res2 < res:
+                    r, er, res = r2, er2, res2
+            er_w = (er + math.pi) % (2.0 * math.pi) - math.pi
+            if er_w < er_min:
+                # the elbow bent backwards: the mirror pose (inverse._anatomical)
+                r2 = (-r[0], -r[1], r[2], -r[3], -r[4], r[5], -r[6], -r[7], r[8])
+                er2 = -er_w
+                for _ in range(branch_it):
+                    r2, er2, _, _ = _gn(a, rx, ry, rz, r2, er2, zero3, False, False)
+                res2 = _resid(a, rx, ry, rz, r2, er2)
+                if er2 > er_w and res2 < res + branch_tol:
                     r, er, res = r2, er2, res2
             for k in range(9):
                 rm[i, k] = r[k]

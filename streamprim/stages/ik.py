@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,8 +42,16 @@ from streamprim.kinematics.inverse import (
     IKBank,
     IKResult,
     IKSolver,
+    angles_from_rotation,
     joint_positions,
     solve_many,
+)
+from streamprim.kinematics.receivers import (
+    as_quaternions,
+    attitudes,
+    elbow_from_forearm,
+    shoulder_and_forearm,
+    shoulder_centres,
 )
 from streamprim.recordings import Frames, Recording
 
@@ -171,6 +179,7 @@ class IKChunk:
     angles: FloatArray
     shoulder_cm: FloatArray
     residual_cm: FloatArray
+    from_attitudes: bool = False
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -188,11 +197,19 @@ class IKChunk:
             angles=np.concatenate([p.angles for p in parts]),
             shoulder_cm=np.concatenate([p.shoulder_cm for p in parts]),
             residual_cm=np.concatenate([p.residual_cm for p in parts]),
+            from_attitudes=any(p.from_attitudes for p in parts),
         )
 
     def joints(self, calibration: Calibration) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Shoulder, elbow, wrist ``(n, 3)`` cm in the body frame (origin: the calibrated
-        shoulder centre; the shoulder row shows its drift)."""
+        shoulder centre; the shoulder row shows its drift). Angles from the receivers'
+        attitudes place the joints with the lengths their fit found."""
+        rcv = calibration.receivers
+        if self.from_attitudes and rcv is not None:
+            anth = replace(
+                calibration.anthropometry, upper_arm_cm=rcv.upper_arm_cm, forearm_cm=rcv.forearm_cm
+            )
+            calibration = replace(calibration, anthropometry=anth)
         return joint_positions(self.angles, calibration, self.shoulder_cm)
 
 
@@ -249,10 +266,15 @@ class OnlineIK:
         self._solver: IKSolver | None = (
             None if self.calibration is None else self._new_solver(self.calibration)
         )
-        self._buffer: list[tuple[FloatArray, FloatArray]] = []  # (t (n,), aligned (n, 4, 3))
+        # (t (n,), aligned positions (n, 4, 3), aligned attitudes (n, 4, 3, 3) or None)
+        self._buffer: list[tuple[FloatArray, FloatArray, FloatArray | None]] = []
         self._t0: float | None = None
         self._next_try: float | None = None
         self._bank.has_prev[self._slot] = False
+        # the receivers' attitudes: the previous frame's (station alignment), the last sfe
+        self._prev_quat: FloatArray | None = None
+        self._prev_quat_st: FloatArray | None = None
+        self._last_sfe_att: float | None = None
 
     def _new_solver(self, calibration: Calibration) -> IKSolver:
         return IKSolver(calibration, bank=self._bank, slot=self._slot)
@@ -288,7 +310,7 @@ class OnlineIK:
     @property
     def buffered(self) -> int:
         """Frames held while waiting for calibration."""
-        return sum(int(t.shape[0]) for t, _ in self._buffer)
+        return sum(int(b[0].shape[0]) for b in self._buffer)
 
     # -- processing --------------------------------------------------------------------------
 
@@ -308,10 +330,11 @@ class OnlineIK:
         if n == 0:
             return IKChunk.empty()
         t = np.asarray(frames.t, dtype=np.float64)
+        att = self._align_attitudes(frames)
         pos = self._align(frames)
         if self._solver is not None:
-            return self._solve(t, pos)
-        return self._buffer_and_maybe_calibrate(t, pos, final=False)
+            return self._solve(t, pos, att)
+        return self._buffer_and_maybe_calibrate(t, pos, att, final=False)
 
     def flush(self) -> IKChunk:
         """End of stream: calibrate on whatever is buffered (if not yet) and emit it.
@@ -320,7 +343,7 @@ class OnlineIK:
         """
         if self._solver is not None or not self._buffer:
             return IKChunk.empty()
-        return self._buffer_and_maybe_calibrate(np.zeros(0), np.zeros((0, 4, 3)), final=True)
+        return self._buffer_and_maybe_calibrate(np.zeros(0), np.zeros((0, 4, 3)), None, final=True)
 
     # -- internals ---------------------------------------------------------------------------
 
@@ -345,25 +368,82 @@ class OnlineIK:
             b.has_prev[k] = True
         return out
 
-    def _solve(self, t: FloatArray, pos: FloatArray) -> IKChunk:
-        assert self._solver is not None
-        res = self._solver.solve(pos, t)
+    def _align_attitudes(self, frames: Frames) -> FloatArray | None:
+        """The receivers' attitudes ``(n, 4, 3, 3)`` at the frame times (each station's
+        quaternion interpolated as its position is), or None without orientation."""
+        if frames.orientation is None or frames.orientation_kind is None:
+            self._prev_quat = self._prev_quat_st = None
+            return None
+        q = as_quaternions(frames.orientation, frames.orientation_kind)
+        if not np.all(np.isfinite(q)):
+            raise KinematicsError("receiver orientations must be finite")
+        st = np.asarray(frames.station_t, dtype=np.float64)
+        n = q.shape[0]
+        if not self.align_stations or n == 0:
+            return attitudes(q)
+        first_raw = self._prev_quat is None or self._prev_quat_st is None
+        pq = np.concatenate([q[:1] if self._prev_quat is None else self._prev_quat[None], q[:-1]])
+        ps = np.concatenate(
+            [st[:1] if self._prev_quat_st is None else self._prev_quat_st[None], st[:-1]]
+        )
+        t = np.asarray(frames.t, dtype=np.float64)[:, None]
+        span = st - ps
+        ok = (span > 0.0) & (span <= MAX_ALIGN_GAP_S) & (t >= ps) & (t <= st)
+        if first_raw:
+            ok[0] = False
+        w = np.where(ok, (t - ps) / np.where(span > 0.0, span, 1.0), 1.0)
+        pq = pq * np.where(np.sum(pq * q, axis=-1) < 0.0, -1.0, 1.0)[..., None]
+        qa = pq + w[..., None] * (q - pq)
+        qa /= np.linalg.norm(qa, axis=-1, keepdims=True)
+        self._prev_quat, self._prev_quat_st = q[n - 1].copy(), st[n - 1].copy()
+        return attitudes(qa)
+
+    def _chunk(
+        self, t: FloatArray, pos: FloatArray, res: IKResult, att: FloatArray | None
+    ) -> IKChunk:
+        """The chunk of solved frames: the angles and shoulder from the receivers' attitudes
+        where the calibration has their mounts and the frames carry them, else the
+        positions' (the fit residual is the positions' either way)."""
+        calib = self.calibration_
+        if att is None or calib is None or calib.receivers is None or not att.shape[0]:
+            return IKChunk(
+                t=t.copy(),
+                angles=res.angles,
+                shoulder_cm=res.shoulder_cm,
+                residual_cm=res.residual_cm,
+            )
+        body = np.asarray(calib.body_rotation, dtype=np.float64)
+        r_sh, f = shoulder_and_forearm(att, calib.receivers, body)
+        angles, self._last_sfe_att = angles_from_rotation(
+            r_sh, elbow_from_forearm(r_sh, f), self._last_sfe_att
+        )
         return IKChunk(
-            t=t.copy(), angles=res.angles, shoulder_cm=res.shoulder_cm, residual_cm=res.residual_cm
+            t=t.copy(),
+            angles=angles,
+            shoulder_cm=shoulder_centres(pos[:, 0], att, calib.receivers),
+            residual_cm=res.residual_cm,
+            from_attitudes=True,
         )
 
+    def _solve(self, t: FloatArray, pos: FloatArray, att: FloatArray | None = None) -> IKChunk:
+        assert self._solver is not None
+        return self._chunk(t, pos, self._solver.solve(pos, t), att)
+
     def _buffer_and_maybe_calibrate(
-        self, t: FloatArray, pos: FloatArray, *, final: bool
+        self, t: FloatArray, pos: FloatArray, att: FloatArray | None, *, final: bool
     ) -> IKChunk:
         if t.shape[0]:
             if self._t0 is None:
                 self._t0 = float(t[0])
                 self._next_try = self._t0 + self.calibration_s
-            self._buffer.append((t, pos))
+            self._buffer.append((t, pos, att))
         assert self._t0 is not None
         assert self._next_try is not None
         all_t = np.concatenate([b[0] for b in self._buffer])
         all_p = np.concatenate([b[1] for b in self._buffer])
+        all_a: FloatArray | None = None
+        if all(b[2] is not None for b in self._buffer):
+            all_a = np.concatenate([b[2] for b in self._buffer if b[2] is not None])
         while True:
             if final:
                 cut = all_t.shape[0]
@@ -372,21 +452,26 @@ class OnlineIK:
                 # or past that time has arrived
                 cut = int(np.searchsorted(all_t, self._next_try, side="left"))
                 if cut >= all_t.shape[0]:
-                    self._buffer = [(all_t, all_p)]
+                    self._buffer = [(all_t, all_p, all_a)]
                     return IKChunk.empty()
+            # at the end of the data, take what it can get (a live stream that waited its
+            # longest gives up instead: its arm may yet move)
+            last = self._next_try - self._t0 >= self.max_calibration_s
             try:
                 calib = calibrate(
                     all_p[:cut],
                     all_t[:cut],
                     body_rotation=self.body_rotation,
                     tracking=self.tracking,
+                    attitudes=None if all_a is None else all_a[:cut],
+                    last_resort=final,
                 )
             except KinematicsError as exc:
                 if final:
                     raise KinematicsError(
                         f"{exc} (end of data after {all_t[-1] - self._t0:.1f} s of frames)"
                     ) from exc
-                if self._next_try - self._t0 >= self.max_calibration_s:
+                if last:
                     raise KinematicsError(
                         f"{exc} (gave up after {self.max_calibration_s:g} s of frames)"
                     ) from exc
@@ -396,7 +481,7 @@ class OnlineIK:
         self.calibration_ = calib
         self._solver = self._new_solver(calib)
         self._buffer = []
-        return self._solve(all_t, all_p)
+        return self._solve(all_t, all_p, all_a)
 
 
 def process_many(
@@ -413,6 +498,7 @@ def process_many(
     out: list[IKChunk | KinematicsError] = [IKChunk.empty()] * len(stages)
     work: list[tuple[IKSolver, FloatArray, FloatArray]] = []
     where: list[int] = []
+    atts: list[FloatArray | None] = []
     for i, (stage, fr) in enumerate(zip(stages, frames, strict=True)):
         if len(fr) == 0:
             continue  # nothing to solve (as the pipeline never asked for it)
@@ -421,8 +507,10 @@ def process_many(
                 out[i] = stage.process_detailed(fr)
                 continue
             t = np.asarray(fr.t, dtype=np.float64)
+            att = stage._align_attitudes(fr)
             work.append((stage._solver, stage._align(fr), t))
             where.append(i)
+            atts.append(att)
         except KinematicsError as exc:
             out[i] = exc
     if not work:
@@ -438,17 +526,8 @@ def process_many(
                 results.append(solver.solve(pos, t))
             except KinematicsError as exc:
                 results.append(exc)
-    for i, (_, _, t), res in zip(where, work, results, strict=True):
-        out[i] = (
-            res
-            if isinstance(res, KinematicsError)
-            else IKChunk(
-                t=t.copy(),
-                angles=res.angles,
-                shoulder_cm=res.shoulder_cm,
-                residual_cm=res.residual_cm,
-            )
-        )
+    for i, (_, pos, t), res, att in zip(where, work, results, atts, strict=True):
+        out[i] = res if isinstance(res, KinematicsError) else stages[i]._chunk(t, pos, res, att)
     return out
 
 
@@ -459,6 +538,7 @@ def can_solve_rows(stage: OnlineIK) -> bool:
         stage._solver is not None
         and stage.align_stations
         and bool(stage._bank.has_prev[stage._slot])
+        and (stage.calibration_ is None or stage.calibration_.receivers is None)
     )
 
 

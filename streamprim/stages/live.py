@@ -45,7 +45,7 @@ SOURCES = (
 )
 """The files whose kernels :func:`step_rows` calls (relative to the repository root)."""
 
-SOURCES_SHA256 = "ff4101b688ca1e386bf6f54309e4c9d0e4a640acc7073511ebc7d2927f0d8577"
+SOURCES_SHA256 = "a7fe3c9834f6607a857a585285a19acabd61e6a1191539808761b517e767ab71"
 """sha256 of the files of :data:`SOURCES`, concatenated in that order."""
 
 NOT_PLAIN = 1
