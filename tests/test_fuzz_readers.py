@@ -184,12 +184,6 @@ def test_fuzz_model_files(seed: int) -> None:
     assert outcome in ("ok", "refused"), f"{outcome}: {detail}"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="primitives.modelfile lets numpy's tokenize.TokenError (a damaged .npy header) "
-    "escape instead of a ModelError; reported to its owner",
-)
 def test_model_file_with_a_damaged_array_header_is_a_model_error() -> None:
     import io
     import zipfile

@@ -50,6 +50,7 @@ import io
 import json
 import os
 import tempfile
+import tokenize
 import zipfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -225,7 +226,17 @@ def _read(path: Path) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
         with np.load(path, allow_pickle=False) as npz:
             for name in (*ARRAY_ORDER, "metadata"):
                 arrays[name] = np.asarray(npz[name])
-    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
+    except (
+        ValueError,
+        OSError,
+        zipfile.BadZipFile,
+        EOFError,
+        # numpy parses an array's header with the tokenizer: a damaged one raises these
+        tokenize.TokenError,
+        SyntaxError,
+        RecursionError,
+        MemoryError,
+    ) as exc:
         raise ModelError(f"{path}: cannot read arrays safely: {exc}") from exc
     raw = arrays.pop("metadata")
     if raw.dtype != np.uint8 or raw.ndim != 1:
