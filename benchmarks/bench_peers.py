@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks._data import CorpusSegments, begin, corpus_segments, pick, split_by_recording
+from benchmarks._peers_common import dct_reconstruct, promp_reconstruct
 from benchmarks._timing import measure, once
 
 F = 30  # the paper's and the default model's number of eigenmovements
@@ -329,8 +330,6 @@ def bench_peers_representation(quick: bool, out: Path) -> dict[str, Any]:
 
 
 def _representation(out: Path) -> dict[str, Any]:
-    from scipy.fft import dct, idct
-
     from streamprim.primitives.pca import fit_pca
 
     _, train, test = _data(out)
@@ -360,9 +359,7 @@ def _representation(out: Path) -> dict[str, Any]:
         m = p // 4
 
         def dct_codec(m: int = m) -> np.ndarray:
-            c = dct(y, type=2, norm="ortho", axis=1)
-            c[:, m:, :] = 0.0
-            return idct(c, type=2, norm="ortho", axis=1)
+            return dct_reconstruct(y, m)
 
         dt, rec = _timed(dct_codec)
         err["DCT basis (scipy.fft)"][p] = _rms(rec, y)
@@ -379,7 +376,7 @@ def _representation(out: Path) -> dict[str, Any]:
         pm = ProMP(n_dims=4, n_weights_per_dim=p // 4)
 
         def promp_codec(pm: ProMP = pm, y: np.ndarray = y) -> np.ndarray:
-            return np.stack([pm.trajectory_from_weights(tt, pm.weights(tt, s)) for s in y])
+            return promp_reconstruct(y, pm.n_weights_per_dim, pm)
 
         rec = promp_codec()
         err["ProMP weights (movement_primitives)"][p] = _rms(rec, y)
