@@ -261,6 +261,10 @@ upper arm's keeps one axis fixed within this RMS angle (deg)."""
 HINGE_SEPARATION = 20.0
 """... and that axis stands out: every other axis is held this many times worse."""
 
+MIN_BENT_DEG = 8.0
+"""Where the elbow hardly flexes in the window but is held bent by at least this much (deg;
+a relaxed hanging arm is), the forearm's plane gives the hinge."""
+
 MIN_FLEXION_RANGE_DEG = 10.0
 """The elbow must flex through at least this range (deg) in the window for its hinge to be
 found from the attitudes alone."""
@@ -463,6 +467,11 @@ def fit_arm_from_attitudes(
         # the elbow flexes forwards, far more than it overstretches: the side it bends to
         if float(np.percentile(gx, 95)) < -float(np.percentile(gx, 5)):
             y1, x1 = -y1, -x1
+    elif float(np.median(flex)) >= MIN_BENT_DEG:
+        # the elbow held bent (a hanging arm is a little flexed): the forearm's plane is the
+        # hinge's, and the elbow bends towards the forearm
+        x1 = _perpendicular(np.sum(g - np.outer(g @ z1, z1), axis=0), z1)
+        y1 = np.cross(z1, x1)
     elif fallback is not None:
         r_pos, er_pos = fallback
         # the positions' hinge: the rotation average of their upper-arm frames' x axes
@@ -472,6 +481,8 @@ def fit_arm_from_attitudes(
         x1 = xm - (xm @ z1) * z1
         x1 /= np.linalg.norm(x1)
         y1 = np.cross(z1, x1)
+        if float(np.median(g @ x1)) < 0.0:  # an elbow does not bend backwards
+            y1, x1 = -y1, -x1
     else:
         return None, "the elbow hardly flexed in the window: its hinge is not located"
     m1 = np.stack([x1, y1, z1], axis=1)
