@@ -56,7 +56,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks._data import CorpusSegments, begin, pick
+from benchmarks._data import CorpusSegments, begin, pick, source_hash
 from benchmarks._peers_common import dct_reconstruct, promp_reconstruct
 from benchmarks._timing import measure
 from benchmarks.bench_ik_real import MOCAP, _strip
@@ -486,6 +486,16 @@ def _agreement(y: np.ndarray, pred: np.ndarray) -> dict[str, float]:
     }
 
 
+def _skipped() -> dict[str, Any] | None:
+    """The result of a benchmark that cannot run here: no shared motion capture, outside
+    CI (under CI the benchmark runs and fails, naming the missing folder)."""
+    import os
+
+    if MOCAP.is_dir() or os.environ.get("CI", "").strip().lower() not in ("", "0", "false"):
+        return None
+    return {"skipped": True, "summary": f"Skipped: no shared motion capture at {MOCAP}."}
+
+
 def _sizes() -> tuple[str, int]:
     size = pick("smoke", "quick", "full")
     return size, pick(1, 2, 4)
@@ -503,7 +513,7 @@ def _single_thread(fn: Any, *args: Any) -> Any:
 
 def bench_peers_real_classification(quick: bool, out: Path) -> dict[str, Any]:
     begin(quick)
-    return dict(_single_thread(_classification))
+    return _skipped() or dict(_single_thread(_classification))
 
 
 def _classification() -> dict[str, Any]:
@@ -529,6 +539,15 @@ def _classification() -> dict[str, Any]:
                 scores[n]["test_segments"] = int(preds[n].size)
             if sp.name == "take":
                 times[mode] = _times(m, te)
+            per_content = {
+                n: {
+                    c: float(np.mean(p[te.stimulus == i] == i))
+                    for i, c in enumerate(rr.contents)
+                    if np.any(te.stimulus == i)
+                }
+                for n, p in preds.items()
+            }
+            confusion = {n: _confusion(te.stimulus, p, len(rr.contents)) for n, p in preds.items()}
             key = f"{mode} / {sp.name}"
             detail[key] = {
                 "split": sp.detail,
@@ -539,6 +558,8 @@ def _classification() -> dict[str, Any]:
                 "f": m.model.n_components_,
                 "k": k,
                 "methods": scores,
+                "accuracy_per_content": per_content,
+                "confusion_true_rows_predicted_columns": confusion,
                 "vectors_sha256": {"train": vectors_hash(tr), "test": vectors_hash(te)},
                 "test_recordings": sorted(set(te.recording.tolist())),
                 "train_recordings": sorted(set(tr.recording.tolist())),
@@ -589,6 +610,8 @@ def _classification() -> dict[str, Any]:
         "contents": list(rr.contents),
         "styles": list(rr.styles),
         "timings": rr.timings,
+        # the figures measure whatever IK and segmentation are current: this names the code
+        "segment_code_sha256": source_hash(),
         "splits": detail,
         "times_us": times,
         "table": rows,
@@ -596,6 +619,12 @@ def _classification() -> dict[str, Any]:
     res["summary"] = _classification_summary(res)
     _DONE["classification"] = res
     return res
+
+
+def _confusion(y: np.ndarray, pred: np.ndarray, n: int) -> list[list[int]]:
+    c = np.zeros((n, n), dtype=np.int64)
+    np.add.at(c, (y.astype(np.int64), np.asarray(pred, dtype=np.int64)), 1)
+    return [[int(v) for v in row] for row in c]
 
 
 def _times(m: _Methods, te: CorpusSegments) -> dict[str, float]:
@@ -637,10 +666,24 @@ def _classification_summary(res: dict[str, Any]) -> str:
             f"{sty[SP_CLUSTERS]:.3f} / {sty[SP_CENTROIDS]:.3f}, {sty[SK]:.3f}, {sty[DTW]:.3f}"
         )
     t = res["times_us"][MODES[0]]
+    head = res["splits"][f"{MODES[0]} / take"]
+    pc = head["accuracy_per_content"]
+    per = ", ".join(
+        f"{c} {pc[SP_CLUSTERS][c]:.2f}/{pc[DTW][c]:.2f}" for c in res["contents"] if c in pc[DTW]
+    )
+    left = sorted({n for d in res["splits"].values() for n in d["left_out_recordings"]})
     return (
         f"{res['clips']} real clips ({len(res['contents'])} contents x {len(res['styles'])} "
-        f"styles x 3 takes), split by recording. "
+        f"styles x 3 takes), split by recording; {len(left)} recordings left out because the "
+        "live path's self-calibration could not locate the shoulder in them (the right arm "
+        "barely moves: "
+        + ", ".join(n.removeprefix("dataset-2_") for n in left[:8])
+        + ("..." if len(left) > 8 else "")
+        + "). "
         + "; ".join(parts)
+        + f". Per content, with attitudes, by take (streamprim clusters / DTW 1-NN): {per}. "
+        f"DTW measured {head['methods'][DTW]['dtw_evaluated_share']:.0%} of the training "
+        "series exactly (the rest pruned by LB_Keogh)"
         + f". Time per classification (with attitudes, one segment per call): streamprim "
         f"{t[SP_CLUSTERS]:.1f} us, scikit-learn {t[SK]:.0f} us, DTW 1-NN "
         f"{t[DTW] / 1e3:.2f} ms ({t[DTW] / t[SP_CLUSTERS]:,.0f}x streamprim)."
@@ -652,7 +695,7 @@ def _classification_summary(res: dict[str, Any]) -> str:
 
 def bench_peers_real_representation(quick: bool, out: Path) -> dict[str, Any]:
     begin(quick)
-    return dict(_single_thread(_representation))
+    return _skipped() or dict(_single_thread(_representation))
 
 
 def _representation() -> dict[str, Any]:
@@ -751,7 +794,7 @@ SC_DTW = "tslearn DTW 1-NN (windowed, pruned): distance to nearest training segm
 
 def bench_peers_real_rejection(quick: bool, out: Path) -> dict[str, Any]:
     begin(quick)
-    return dict(_single_thread(_rejection))
+    return _skipped() or dict(_single_thread(_rejection))
 
 
 def _rejection() -> dict[str, Any]:
@@ -942,6 +985,9 @@ def verdict(cls: dict[str, Any], rep: dict[str, Any], rej: dict[str, Any]) -> li
 
 def bench_peers_real_verdict(quick: bool, out: Path) -> dict[str, Any]:
     begin(quick)
+    skip = _skipped()
+    if skip:
+        return skip
     cls = _DONE.get("classification") or bench_peers_real_classification(quick, out)
     rep = _DONE.get("representation") or bench_peers_real_representation(quick, out)
     rej = _DONE.get("rejection") or bench_peers_real_rejection(quick, out)
