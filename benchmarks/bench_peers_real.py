@@ -763,9 +763,23 @@ def _representation() -> dict[str, Any]:
         f"allows), DCT {h[f'DCT f={f_ref}']:.2f}, ProMP {h[f'ProMP f={f_ref}']:.2f}; positions "
         f"only: projection {pos[f'projection f={f_ref}']:.2f}. The PCA basis is learned on the "
         "training segments (400 x f shared, not counted per segment); DCT and ProMP are generic."
+        + _tables_text(tables[MODES[0]])
     )
     _DONE["representation"] = res
     return res
+
+
+def _tables_text(t: dict[str, Any]) -> str:
+    """The paper's tables 1 and 3 on the training segments, in a sentence."""
+    t1 = ", ".join(f"f={r['f']} {r['mse_p']:.0f}" for r in t["table1"] if r["mse_p"] is not None)
+    t3 = ", ".join(
+        f"k={r['k']} {r['theta_deg']:.1f} deg" for r in t["table3"] if r["theta_deg"] is not None
+    )
+    return (
+        f" The paper's tables on the {t['segments']} training segments (with attitudes): "
+        f"MSE_p (table 1) {t1}; theta = sqrt((MSE_p + MSE_c) / 400) at f = {t['f']} "
+        f"(table 3) {t3}."
+    )
 
 
 def _rep_row(
