@@ -35,7 +35,10 @@ shoulder drift (sum of 0.01-0.06 Hz sinusoids plus a trend: a few cm over tens o
 the same for all sensors, as the paper's section 5.2 assumes). The transmitter stands
 behind the subject, 20-35 cm behind and 8-20 cm left of the right shoulder and 10-22 cm
 below it, so all sensors stay in its +X hemisphere (x > 0). Positions are rounded to
-1e-4 cm. The body frame has the transmitter's axes (no configured rotation).
+1e-4 cm. The body frame has the transmitter's axes (no configured rotation). Each sensor
+sits anywhere from on its bone's axis to a few cm off it, on any side (drawn per subject),
+and each receiver, mounted at a random angle, reports its attitude (quaternion, 0.15 deg
+of noise): the IK reads neither the placement nor the mounts.
 
 **Ground truth.** True joint angles and the true shoulder centre at each frame time (the
 time of station 1's sample), stimulus, subject, repetitions, boundaries, strokes and the
