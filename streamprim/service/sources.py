@@ -191,6 +191,11 @@ class LiveSource:
     held back is counted in the next line), transport faults always. An unreachable port
     at start is a :class:`DeviceError`; a port lost later is reopened with backoff by the
     transport, and the stream goes on.
+
+    With ``attitudes`` (the default) the device is asked for each receiver's position and
+    attitude (output list 2,11,1: position, quaternion, CR/LF), and the chunks carry the
+    quaternions: the IK then takes its angles from the attitudes, as it does for a
+    recording that has them. ``attitudes=False`` asks for positions only (2,1).
     """
 
     def __init__(
@@ -201,6 +206,7 @@ class LiveSource:
         stations: int = 4,
         watchdog_s: float = 2.0,
         tracker: str = "",
+        attitudes: bool = True,
     ) -> None:
         self.port = port
         self.baud = baud
@@ -208,7 +214,8 @@ class LiveSource:
         self.watchdog_s = watchdog_s
         self.tracker = tracker
         self.description = port
-        self.orientation_kind: OrientationKind | None = None
+        self.attitudes = bool(attitudes)
+        self.orientation_kind: OrientationKind | None = "quaternion" if attitudes else None
         self.flagged = 0
         self.retimed = 0
         self._faults = 0
@@ -292,6 +299,7 @@ class LiveSource:
 
     async def chunks(self) -> AsyncIterator[StationChunk]:
         from fastrak.errors import FastrakError
+        from fastrak.outputlist import OutputList
         from fastrak.transport import AsyncFastrak, FastrakConfig
 
         from streamprim.errors import DeviceError
@@ -302,6 +310,7 @@ class LiveSource:
                 baudrate=self.baud,
                 stations=tuple(range(1, self.stations + 1)),
                 watchdog_s=self.watchdog_s,
+                output_list=OutputList((2, 11, 1) if self.attitudes else (2, 1)),
             )
             trk = AsyncFastrak(cfg, on_event=self._on_event)
             await trk.open()
@@ -331,13 +340,17 @@ class LiveSource:
                 t = np.fromiter((r.t for r in good), np.float64, len(good))
                 st = np.fromiter((r.station for r in good), np.int8, len(good))
                 xyz = np.array([r.position_cm for r in good], dtype=np.float64).reshape(-1, 3)
+                ori = None
+                if self.attitudes:
+                    ori = np.array([r.quaternion for r in good], dtype=np.float64).reshape(-1, 4)
                 # a well-formed record whose position jumps further than an arm moves is
                 # damage (a flipped digit): left out and counted as a fault
                 keep = self._jumps.keep(t, st, xyz)
                 if not keep.all():
                     faults += int((~keep).sum())
                     t, st, xyz = t[keep], st[keep], xyz[keep]
-                yield StationChunk(t, st, xyz, arrived=arrived, faults=faults)
+                    ori = None if ori is None else ori[keep]
+                yield StationChunk(t, st, xyz, ori, arrived=arrived, faults=faults)
         finally:
             await trk.close()
 
