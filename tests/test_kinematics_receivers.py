@@ -215,3 +215,17 @@ def test_a_short_clip_calibrates_at_its_end_and_says_how_well() -> None:
     assert stage.calibration_ is not None
     assert stage.calibration_.duration_s < 3.0
     assert stage.calibration_.shoulder_sd_cm is not None
+
+
+def test_without_station_alignment_the_attitudes_are_not_calibrated() -> None:
+    """The rigid fit takes each frame's stations at one time; unaligned, their stagger skewed
+    the forearm's axis by tens of degrees (er 58 deg off on this recording): the stage then
+    calibrates and solves from the positions, which stay within a few degrees."""
+    item = generate_item(3, 4, seed=0)
+    stage = OnlineIK(align_stations=False)
+    out = IKChunk.concatenate([stage.process_detailed(item.recording.frames()), stage.flush()])
+    assert stage.calibration_ is not None
+    assert stage.calibration_.receivers is None
+    assert not out.from_attitudes
+    rms = np.sqrt(np.mean(wrapped(out.angles, item.truth_angles) ** 2, axis=0))
+    assert np.all(rms < 5.0), rms

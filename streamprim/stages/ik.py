@@ -219,7 +219,8 @@ class OnlineIK:
     ``calibration``: use this calibration from the first frame (no buffering).
     ``calibration_s``: seconds buffered for functional calibration otherwise.
     ``max_calibration_s``: how long to keep buffering while the arm moves too little.
-    ``align_stations``: interpolate each station to the frame time (recommended).
+    ``align_stations``: interpolate each station to the frame time (recommended; without it
+    the receivers' attitudes are not calibrated, and the angles come from the positions).
     ``body_rotation``, ``tracking``: passed to :func:`calibrate` (body axes, shoulder-drift
     filter) when the stage calibrates itself.
 
@@ -463,7 +464,10 @@ class OnlineIK:
                     all_t[:cut],
                     body_rotation=self.body_rotation,
                     tracking=self.tracking,
-                    attitudes=None if all_a is None else all_a[:cut],
+                    # the rigid fit of the attitudes takes each frame's stations at one
+                    # time: without the alignment their 8-25 ms stagger skews it (the
+                    # forearm's axis by tens of degrees, measured), so it is not made
+                    attitudes=None if all_a is None or not self.align_stations else all_a[:cut],
                     last_resort=final,
                 )
             except KinematicsError as exc:

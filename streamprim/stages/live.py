@@ -45,7 +45,7 @@ SOURCES = (
 )
 """The files whose kernels :func:`step_rows` calls (relative to the repository root)."""
 
-SOURCES_SHA256 = "a7fe3c9834f6607a857a585285a19acabd61e6a1191539808761b517e767ab71"
+SOURCES_SHA256 = "5b98ed3bfda923a988d02e9a36e4ef945cb9781c49766b6d4d1fe47bf97f5e96"
 """sha256 of the files of :data:`SOURCES`, concatenated in that order."""
 
 NOT_PLAIN = 1
