@@ -136,6 +136,14 @@ def model_card(model: PrimitiveModel, result: dict[str, Any], timing: dict[str, 
         "metadata in an `.npz`, no pickle; see docs/training.md). `streamprim classify`, "
         "`streamprim run` and `streamprim replay` use it when no model is given.",
         "",
+        "**A demonstration model.** It was learned from synthetic movement, not from real "
+        "people, so that the demo and the tests run anywhere: real arm movement (the "
+        "shared motion capture imported with `streamprim import`) mostly comes out "
+        "`UNKNOWN` with it, and a real wave of several strokes as one segment. For real "
+        "use, train a model on recordings of your own subjects (`streamprim train`, "
+        "docs/training.md); benchmarks/README.md (`peers_real`) has what models trained on "
+        "real movement reach.",
+        "",
         "## How it was made",
         "",
         "From the synthetic imitation corpus (`streamprim corpus` with its defaults: 11 "
