@@ -127,13 +127,22 @@ DTW_1NN = "tslearn DTW 1-NN, per call"
 
 
 class _Fitted:
-    """The four classifiers fitted on one training set, with batch predictors."""
+    """The four classifiers fitted on one training set, with batch predictors.
+
+    ``_fit_model`` and ``_fit_dtw`` are the hooks a variant overrides (the real-movement
+    benchmark: its own f, a windowed and pruned DTW)."""
+
+    def _fit_model(self, train: CorpusSegments, k: int) -> Any:
+        return _fit_streamprim(train, k)
+
+    def _fit_dtw(self, train: CorpusSegments) -> Any:
+        return _tslearn()(n_neighbors=1, metric="dtw").fit(train.series(), train.stimulus)
 
     def __init__(self, train: CorpusSegments, k: int) -> None:
         from streamprim.primitives.classify import Classifier
 
         self.k = k
-        self.model = _fit_streamprim(train, k)
+        self.model = self._fit_model(train, k)
         self.clf = Classifier(self.model)
         self.lab = _majority(self.model.labels_, train.stimulus, self.model.n_clusters_)
         p_train = self.model.project(train.vectors)
@@ -142,7 +151,7 @@ class _Fitted:
         self.cent_sq = np.einsum("ij,ij->i", self.cent, self.cent)
         self.pca, self.km = _fit_sklearn(train, k)
         self.sk_lab = _majority(self.km.labels_, train.stimulus, k)
-        self.dtw = _tslearn()(n_neighbors=1, metric="dtw").fit(train.series(), train.stimulus)
+        self.dtw = self._fit_dtw(train)
 
     # one segment at a time, as the live path classifies
     def sp_one(self, v: np.ndarray) -> Any:

@@ -60,7 +60,7 @@ from benchmarks._data import CorpusSegments, begin, pick, source_hash
 from benchmarks._peers_common import dct_reconstruct, promp_reconstruct
 from benchmarks._timing import measure
 from benchmarks.bench_ik_real import MOCAP, _strip
-from benchmarks.bench_peers import _clusters, _fit_sklearn, _majority, _rms
+from benchmarks.bench_peers import _clusters, _fit_sklearn, _Fitted, _rms
 
 F = 30
 DTW_RADIUS = 10
@@ -416,33 +416,15 @@ def _fit_model(train: CorpusSegments, f: int, k: int) -> Any:
     return model.fit(train.vectors, groups=train.recording, labels=train.stimulus)
 
 
-class _Methods:
-    """streamprim (two variants), scikit-learn and DTW 1-NN fitted on one training set."""
+class _Methods(_Fitted):
+    """streamprim (two variants), scikit-learn and DTW 1-NN fitted on one training set: the
+    corpus benchmark's, with this benchmark's f and the windowed, pruned DTW."""
 
-    def __init__(self, train: CorpusSegments, k: int) -> None:
-        from streamprim.primitives.classify import Classifier
+    def _fit_model(self, train: CorpusSegments, k: int) -> Any:
+        return _fit_model(train, F, k)
 
-        self.k = k
-        self.model = _fit_model(train, F, k)
-        self.clf = Classifier(self.model)
-        self.lab = _majority(self.model.labels_, train.stimulus, self.model.n_clusters_)
-        p_train = self.model.project(train.vectors)
-        self.stims = np.unique(train.stimulus)
-        self.cent = np.stack([p_train[train.stimulus == s].mean(axis=0) for s in self.stims])
-        self.cent_sq = np.einsum("ij,ij->i", self.cent, self.cent)
-        self.pca, self.km = _fit_sklearn(train, k)
-        self.sk_lab = _majority(self.km.labels_, train.stimulus, k)
-        self.dtw = PrunedDtw1NN().fit(train.series(), train.stimulus)
-
-    def sp_one(self, v: np.ndarray) -> Any:
-        return self.lab[self.clf.project_nearest(v)[1]]
-
-    def sp_cent_one(self, v: np.ndarray) -> Any:
-        p = self.clf.project_nearest(v)[0]
-        return self.stims[np.argmin(self.cent_sq - 2.0 * (self.cent @ p))]
-
-    def sk_one(self, row: np.ndarray) -> Any:
-        return self.sk_lab[self.km.predict(self.pca.transform(row))[0]]
+    def _fit_dtw(self, train: CorpusSegments) -> Any:
+        return PrunedDtw1NN().fit(train.series(), train.stimulus)
 
     def predict_all(self, test: CorpusSegments) -> dict[str, np.ndarray]:
         vecs = [np.ascontiguousarray(v) for v in test.vectors]

@@ -55,7 +55,7 @@ from streamprim.kinematics.inverse import (
     solve_fixed,
 )
 from streamprim.kinematics.model import JOINT_RANGES_DEG, Anthropometry
-from streamprim.kinematics.receivers import ReceiverMounts, fit_arm_from_attitudes
+from streamprim.kinematics.receivers import ReceiverMounts, fit_arm_from_attitudes, hat_weights
 
 FloatArray = NDArray[np.float64]
 
@@ -476,21 +476,6 @@ class _Params:
 _NA = 12  # unknowns of the arm (besides the shoulder knots)
 
 
-def _hat_weights(tau: FloatArray, knots_t: FloatArray) -> FloatArray:
-    """Linear-interpolation weights ``(n, k)`` of times ``tau`` on the knot times."""
-    k = knots_t.shape[0]
-    w = np.zeros((tau.shape[0], k))
-    if k == 1:
-        w[:, 0] = 1.0
-        return w
-    j = np.clip(np.searchsorted(knots_t, tau, side="right") - 1, 0, k - 2)
-    frac = (tau - knots_t[j]) / (knots_t[j + 1] - knots_t[j])
-    rows = np.arange(tau.shape[0])
-    w[rows, j] = 1.0 - frac
-    w[rows, j + 1] = frac
-    return w
-
-
 def _ba_system(
     p: FloatArray,
     w: FloatArray,
@@ -871,7 +856,7 @@ def _calibrate(
     span = float(tau[-1])
     n_knots = max(2, math.ceil(span / KNOT_SPACING_S) + 1) if span > 0 else 1
     knots_t = np.linspace(0.0, span, n_knots) if n_knots > 1 else np.zeros(1)
-    w = _hat_weights(tau, knots_t)
+    w = hat_weights(tau, knots_t)
     offs = nominal.offsets_array()
     r_nom = float(np.linalg.norm(offs[0]))
     radii = np.hypot(offs[:, 0], offs[:, 1])

@@ -277,7 +277,9 @@ WRIST_PRIOR_WEIGHT = 0.2
 to a position residual: a prior of ~2 cm sd against ~0.1 cm sensor noise."""
 
 
-def _hats(tau: FloatArray, knots_t: FloatArray) -> FloatArray:
+def hat_weights(tau: FloatArray, knots_t: FloatArray) -> FloatArray:
+    """Linear-interpolation weights ``(n, k)`` of times ``tau`` on the knot times (a
+    piecewise-linear path through knots: the shoulder's, here and in calibration)."""
     k = knots_t.shape[0]
     w = np.zeros((tau.shape[0], k))
     if k == 1:
@@ -318,7 +320,7 @@ def _rigid_fit(
     span = float(tau[-1] - tau[0]) if n else 0.0
     nk = max(2, math.ceil(span / KNOT_SPACING_S) + 1) if span > 0 else 1
     knots_t = np.linspace(float(tau[0]), float(tau[-1]), nk) if nk > 1 else tau[:1].copy()
-    w = _hats(tau, knots_t)
+    w = hat_weights(tau, knots_t)
     # p1 = sum_j w_j S_j + A1 c1
     a = np.zeros((n, 3, 3 * nk + 3))
     for j in range(nk):
@@ -545,6 +547,7 @@ __all__ = [
     "attitudes",
     "elbow_from_forearm",
     "fit_arm_from_attitudes",
+    "hat_weights",
     "shoulder_and_forearm",
     "shoulder_centres",
 ]
