@@ -229,3 +229,44 @@ def test_without_station_alignment_the_attitudes_are_not_calibrated() -> None:
     assert not out.from_attitudes
     rms = np.sqrt(np.mean(wrapped(out.angles, item.truth_angles) ** 2, axis=0))
     assert np.all(rms < 5.0), rms
+
+
+def test_fast_movement_with_a_hand_that_never_turns_at_the_wrist() -> None:
+    """Up to 500 deg/s at the shoulder and 630 at the elbow, on a 30 Hz-per-station stream
+    whose hand is rigid on the forearm: the wrist's pivot is not seen at all, and the fit
+    once put the wrist far along it from the stations' interpolation alone (the forearm's
+    axis 27 deg off, er 27-57 deg wrong). The prior's wrist stands, and the angles hold."""
+    from fastrak.orientation import matrix_to_quaternion
+
+    rng = np.random.default_rng(0)
+    w = 10.0
+    ticks = np.arange(12 * 30 * 4)
+    t = ticks / 120.0
+    station = ticks % 4
+
+    def angles_at(tt: np.ndarray) -> np.ndarray:
+        return np.column_stack(
+            [
+                60 + 50 * np.sin(w * tt),
+                20 + 15 * np.sin(0.7 * w * tt),
+                20 * np.sin(0.5 * w * tt),
+                70 + 50 * np.sin(1.3 * w * tt),
+            ]
+        )
+
+    pose = forward(angles_at(t), Anthropometry(), shoulder=(25.0, 12.0, -15.0))
+    xyz = pose.sensors[ticks, station] + rng.normal(0, 0.1, (ticks.size, 3))
+    seg = np.where((station == 0)[:, None, None], pose.r_shoulder, pose.r_forearm)
+    q = matrix_to_quaternion(seg) + rng.normal(0, 0.0013, (ticks.size, 4))
+    rec = Recording(
+        t=t,
+        station=(station + 1).astype(np.int8),
+        xyz=xyz,
+        orientation=q / np.linalg.norm(q, axis=1, keepdims=True),
+        orientation_kind="quaternion",
+    )
+    chunk, calib = recording_ik(rec)
+    assert chunk.from_attitudes
+    assert calib.receivers is not None
+    rms = np.sqrt(np.mean(wrapped(chunk.angles, angles_at(t[::4])) ** 2, axis=0))
+    assert np.all(rms < 2.0), rms

@@ -276,6 +276,12 @@ WRIST_PRIOR_WEIGHT = 0.2
 """Weight of the prior that holds the wrist centre near the forearm sensors' line, relative
 to a position residual: a prior of ~2 cm sd against ~0.1 cm sensor noise."""
 
+HAND_STILL_DEG = 2.0
+"""A hand whose receiver stayed within this RMS angle (deg) of one attitude in the forearm
+receiver's frame did not turn at the wrist: the pivot is not seen at all, and what the
+fit would find along it is noise and the stations' interpolation (measured: the wrist
+tens of cm off in fast synthetic movement with a rigid hand)."""
+
 
 def hat_weights(tau: FloatArray, knots_t: FloatArray) -> FloatArray:
     """Linear-interpolation weights ``(n, k)`` of times ``tau`` on the knot times (a
@@ -364,14 +370,25 @@ def _rigid_fit(
     _, _, vt = np.linalg.svd(np.stack([c2, q3, q4]), full_matrices=False)
     axis = vt[0] if vt[0] @ q4 > 0 else -vt[0]
     w_line = axis * (float(q3 @ axis) + WRIST_BEYOND_SENSOR3_CM)
-    lam = WRIST_PRIOR_WEIGHT
+    # a hand that never turned against the forearm (its receiver's attitude in the forearm
+    # receiver's frame held within HAND_STILL_DEG) shows no pivot at all: the prior's wrist
+    # stands, with the finger's offset that goes with it. Else the data and a weak prior
+    # (WRIST_PRIOR_WEIGHT) locate the wrist together.
+    a3 = c.reshape(3 * n, 6)
+    b3 = (p[:, 3] - p[:, 1]).reshape(-1)
+    rel24 = np.einsum("nji,njk->nik", att[:, 1], att[:, 3])
+    mean24 = _polar(rel24.sum(axis=0))
+    still = float(np.sqrt(np.mean(_rotation_angle(np.einsum("ji,njk->nik", mean24, rel24)) ** 2)))
     prior = np.zeros((3, 6))
-    prior[:, 0:3] = lam * np.eye(3)
-    x3, r3, cond = _lstsq(
-        np.vstack([c.reshape(3 * n, 6), prior]),
-        np.concatenate([(p[:, 3] - p[:, 1]).reshape(-1), lam * (w_line - c2)]),
+    prior[:, 0:3] = WRIST_PRIOR_WEIGHT * np.eye(3)
+    x3, _, cond = _lstsq(
+        np.vstack([a3, prior]), np.concatenate([b3, WRIST_PRIOR_WEIGHT * (w_line - c2)])
     )
-    r3 = r3[: 3 * n]
+    if still < HAND_STILL_DEG:
+        v2_0 = w_line - c2
+        c4_0, _, _ = _lstsq(a3[:, 3:6], b3 - a3[:, 0:3] @ v2_0)
+        x3 = np.concatenate([v2_0, c4_0])
+    r3 = b3 - a3 @ x3
     v2, c4 = x3[0:3], x3[3:6]
     res = np.concatenate([r1[: 3 * n], r2, r3])
     rms = float(np.sqrt(np.mean(res.reshape(-1, 3) ** 2) * 3.0))
