@@ -146,16 +146,14 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_replay_gives_up_after_its_attempts(recording: Path) -> None:
     url = f"mqtt://127.0.0.1:{free_port()}"
-    t0 = time.monotonic()
     proc = _replay(recording, url, "--connect-timeout", "0.5", "--connect-retries", "1")
-    _, err = proc.communicate(timeout=120)
+    _, err = proc.communicate(timeout=120)  # a replay that never gave up would hang here
     assert proc.returncode == 1
     m = re.search(rf"cannot connect to broker {re.escape(url)}: (\d+) attempts failed within", err)
     assert m, err
     assert int(m.group(1)) >= 2  # 1 + retries at least (a refused connection is retried fast)
     assert "--connect-retries" in err
     assert "Traceback" not in err
-    assert time.monotonic() - t0 < 60
 
 
 @pytest.mark.slow

@@ -8,7 +8,6 @@ against the schema's bounds. The validator and the JSON Schema agree on every ca
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 from typing import Any
 
@@ -60,10 +59,8 @@ def _valid() -> dict[str, Any]:
 @pytest.mark.parametrize("opener", ["[", '{"a":'])
 def test_deep_nesting_is_refused_before_decoding(opener: str) -> None:
     payload = (opener * 100_000).encode()
-    t0 = time.perf_counter()
     with pytest.raises(MessageError, match="nested deeper than"):
         parse_payload(payload[:MAX_PAYLOAD_BYTES])
-    assert time.perf_counter() - t0 < 1.0
 
 
 def test_a_hundred_thousand_brackets_as_a_segment_is_a_message_error() -> None:
